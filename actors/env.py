@@ -1,0 +1,535 @@
+"""The MuJoCo humanoid environment: PD-controlled physics, reference-state resets, falls and the target task.
+
+Where this sits in the data flow: motions (model, clips, AMP features) -> env (this module, plus
+vec_env.py for N envs) -> rollout actor (policy and discriminator inference, trajectories) -> learner /
+balancer. The env produces the policy observation, the task reward r_task, terminated/truncated flags
+and the AMP observation (``info["amp_obs"]``) the discriminator scores; it knows nothing of networks.
+
+Two layers:
+
+* :class:`HumanoidBatch` -- the engine: N MjData sharing one prepared MjModel, all per-step maths
+  vectorised over the N envs (numpy), no auto-reset. Used by VecHumanoidEnv and HumanoidEnv.
+* :class:`HumanoidEnv` -- one env with a Gymnasium-style API (``reset(seed, options)`` and
+  ``step(action) -> (obs, reward, terminated, truncated, info)``), without depending on gymnasium.
+
+Observation (float32, ``observation_size`` = 84 + 2 for the shipped humanoid), see OBS layout below:
+    [0:84]   the AMP single-frame features of motions.amp_obs (root height, heading-free root rotation
+             as tangent/normal, root linear and angular velocity in the heading frame, 28 joint
+             positions, 28 joint velocities, 5 key-body positions relative to the root, heading frame)
+    [84:86]  the target's (x, y) relative to the root in the heading frame (x forward, y left)
+AMP observation (float32, ``amp_obs_size`` = amp_num_frames * 84): frames one control step apart,
+oldest first (the motion library's demonstrations use the same order and spacing).
+Action (``action_size`` = 28, in qpos order of the hinge joints, see ``joint_names``): normalised PD
+targets, ``target = mid + action_scale * half_range * clip(a, -1, 1)`` per joint; each joint's MuJoCo
+position actuator is found by ``actuator_trnid`` (never by index order).
+
+Physics step ordering: the engine calls ``mj_step2`` then ``mj_step1`` per substep (equivalent to
+``mj_step``, same cost), so after a control step the kinematics and contacts in MjData belong to the
+new state: features and fall checks read them without an extra ``mj_kinematics``.
+
+Falls (``terminated``): root height < ``fall_height``, or (``fall_on_contact``) any floor contact of a
+body geom other than the feet, or a non-finite / exploding state (counted in ``info["unstable"]``).
+Checks start after ``termination_grace_steps`` control steps (default 0: resets are lifted clear of
+the floor, so an early contact is a real fall, e.g. a reset lying down). Time limit: ``truncated``
+(never both: a fall on the last step is reported as terminated).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+from typing import Any
+
+import mujoco
+import numpy as np
+
+import motions
+from motions.amp_obs import AmpObservation, features_from_kinematics
+
+from . import task
+from .env_config import EnvConfig
+
+#: |qvel| or |qpos| beyond these is treated as a numerical explosion (terminated, counted unstable).
+MAX_ABS_QVEL = 1e3
+MAX_ABS_QPOS = 1e4
+
+
+# ---------------------------------------------------------------------------------------------------
+# Model preparation and static tables
+# ---------------------------------------------------------------------------------------------------
+
+def prepare_model(config: EnvConfig, model: mujoco.MjModel | None = None) -> mujoco.MjModel:
+    """A copy of ``model`` (default: motions.load_model()) set up for ``config``.
+
+    Timestep 1 / sim_hz; position-actuator gains scaled (kp by pd_kp_scale, kv by pd_kd_scale);
+    sensors disabled unless enable_sensors. The caller's model is never modified.
+    """
+    model = motions.load_model() if model is None else copy.deepcopy(model)
+    model.opt.timestep = 1.0 / config.sim_hz
+    if not config.enable_sensors:
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    # A position actuator: force = kp * ctrl - kp * q - kv * qdot (gainprm[0], biasprm[1], biasprm[2]).
+    model.actuator_gainprm[:, 0] *= config.pd_kp_scale
+    model.actuator_biasprm[:, 1] *= config.pd_kp_scale
+    model.actuator_biasprm[:, 2] *= config.pd_kd_scale
+    return model
+
+
+class ActionMap:
+    """Normalised actions <-> PD targets <-> actuator controls for the hinge joints (qpos order)."""
+
+    def __init__(self, model: mujoco.MjModel, action_scale: float = 1.0):
+        joints = _hinge_joints(model)
+        self.joint_names = tuple(name for name, _, _, _ in joints)
+        self.qpos_adr = np.array([adr for _, adr, _, _ in joints], dtype=np.int64)
+        low = np.array([lo for _, _, lo, _ in joints])
+        high = np.array([hi for _, _, _, hi in joints])
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            raise ValueError("every actuated hinge joint needs a finite range")
+        self.mid = 0.5 * (low + high)
+        self.half_range = 0.5 * (high - low)
+        self.action_scale = float(action_scale)
+        self._gain = self.action_scale * self.half_range
+        # Actuator driving each joint, by joint id (actuator_trnid[:, 0] for joint transmissions).
+        joint_id = {int(model.jnt_qposadr[j]): j for j in range(model.njnt)}
+        act_of_joint = {}
+        for a in range(model.nu):
+            if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+                continue
+            act_of_joint[int(model.actuator_trnid[a, 0])] = a
+        missing = [n for n, adr in zip(self.joint_names, self.qpos_adr) if joint_id[int(adr)] not in act_of_joint]
+        if missing:
+            raise ValueError(f"hinge joints without a joint actuator: {missing}")
+        self.actuator_ids = np.array([act_of_joint[joint_id[int(adr)]] for adr in self.qpos_adr], dtype=np.int64)
+        self.identity = bool(np.array_equal(self.actuator_ids, np.arange(model.nu)))
+
+    @property
+    def size(self) -> int:
+        return int(self.qpos_adr.shape[0])
+
+    def targets(self, actions: np.ndarray) -> np.ndarray:
+        """PD targets (..., 28) in radians for normalised actions (..., 28) (clipped to [-1, 1])."""
+        return self.mid + self._gain * np.clip(actions, -1.0, 1.0)
+
+    def actions_for_targets(self, targets: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`targets` (clipped to [-1, 1]): the action that asks for joint angles ``targets``."""
+        return np.clip((np.asarray(targets, dtype=float) - self.mid) / self._gain, -1.0, 1.0)
+
+
+def _hinge_joints(model: mujoco.MjModel) -> list[tuple[str, int, float, float]]:
+    """(name, qpos address, range low, range high) of every hinge joint, in qpos order."""
+    out = []
+    for j in range(model.njnt):
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
+            low, high = model.jnt_range[j] if model.jnt_limited[j] else (-np.inf, np.inf)
+            out.append((model.joint(j).name, int(model.jnt_qposadr[j]), float(low), float(high)))
+    return sorted(out, key=lambda item: item[1])
+
+
+class _GeomTable:
+    """Vectorised lowest-point computation over the character's geoms (spheres, capsules, boxes exact)."""
+
+    def __init__(self, model: mujoco.MjModel):
+        self.ids = np.flatnonzero(model.geom_bodyid != 0)
+        n = self.ids.shape[0]
+        self.coef = np.zeros((n, 3))   # lowest z = centre z - |R[2, :]| . coef - const
+        self.const = np.zeros(n)
+        for row, g in enumerate(self.ids):
+            gtype, size = model.geom_type[g], model.geom_size[g]
+            if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+                self.const[row] = size[0]
+            elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                self.coef[row, 2] = size[1]
+                self.const[row] = size[0]
+            elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
+                self.coef[row] = size
+            else:
+                self.const[row] = model.geom_rbound[g]
+
+    def lowest(self, data: mujoco.MjData) -> float:
+        """Lowest world z of any character geom (kinematics must be current)."""
+        rz = data.geom_xmat[self.ids, 6:9]
+        return float(np.min(data.geom_xpos[self.ids, 2] - np.sum(np.abs(rz) * self.coef, axis=1) - self.const))
+
+
+def _fall_geom_mask(model: mujoco.MjModel) -> np.ndarray:
+    """Bool per geom: True for character geoms whose floor contact means a fall (all but the feet)."""
+    mask = model.geom_bodyid != 0
+    for name in ("right_foot", "left_foot"):
+        g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if g < 0:
+            raise ValueError(f"model has no geom named {name!r}")
+        mask[g] = False
+    return mask
+
+
+# ---------------------------------------------------------------------------------------------------
+# Precomputed reset states
+# ---------------------------------------------------------------------------------------------------
+
+class StartStates:
+    """Reset states: reference-clip frames on a ``grid_hz`` time grid plus the default standing pose.
+
+    Each entry holds qpos (lifted so the lowest geom point is at least ``lift_margin`` above the floor;
+    reference frames are only ever lifted, the default pose is also lowered onto the floor), qvel and
+    the AMP frame history (K frames one control step apart, oldest first, the last one the entry's
+    own state; the older frames come from the clip at t - k * dt with the same lift, the default pose
+    repeats its frame). Precomputing keeps a reset to a few array copies and one mj_step1.
+    """
+
+    def __init__(self, model: mujoco.MjModel, library: motions.MotionLibrary, amp: AmpObservation,
+                 control_dt: float, lift_margin: float, grid_hz: int):
+        self.model, self.library, self.amp = model, library, amp
+        self.control_dt, self.lift_margin = float(control_dt), float(lift_margin)
+        self._geoms = _GeomTable(model)
+        self._data = mujoco.MjData(model)
+        qpos, qvel, history, clip_ids, times, starts, counts = [], [], [], [], [], [], []
+        total = 0
+        for c, clip in enumerate(library.clips):
+            m = max(1, math.ceil(clip.duration * grid_hz - 1e-9))
+            grid = np.arange(m if clip.loop else m + 1) * (clip.duration / m)  # a loop's end = its start
+            q, v, h = self.reference(c, grid)
+            qpos.append(q), qvel.append(v), history.append(h)
+            clip_ids.append(np.full(grid.size, c)), times.append(grid)
+            starts.append(total), counts.append(grid.size)
+            total += grid.size
+        q, v, h = self.default_pose()
+        qpos.append(q), qvel.append(v), history.append(h), clip_ids.append([-1]), times.append([0.0])
+        self.qpos = np.concatenate(qpos)
+        self.qvel = np.concatenate(qvel)
+        self.history = np.concatenate(history)
+        self.clip_id = np.concatenate(clip_ids).astype(np.int64)
+        self.time = np.concatenate(times)
+        self.clip_start = np.array(starts, dtype=np.int64)
+        self.clip_count = np.array(counts, dtype=np.int64)
+        self.default_entry = total
+        self.cum_weights = np.cumsum(library.weights)
+
+    def lowest(self, qpos: np.ndarray) -> float:
+        d = self._data
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, d)
+        return self._geoms.lowest(d)
+
+    def reference(self, clip_id: int, times: np.ndarray):
+        """(qpos (S, nq), qvel (S, nv), history (S, K, F)) of clip ``clip_id`` at ``times`` (exact)."""
+        times = np.asarray(times, dtype=np.float64).reshape(-1)
+        k = self.amp.num_frames
+        frame_times = (times[:, None] - self.control_dt * np.arange(k - 1, -1, -1)[None, :]).reshape(-1)
+        qpos, qvel = self.library.states(np.full(frame_times.size, clip_id), frame_times)
+        qpos = qpos.reshape(times.size, k, -1)
+        for s in range(times.size):
+            qpos[s, :, 2] += max(0.0, self.lift_margin - self.lowest(qpos[s, -1]))
+        qpos = qpos.reshape(frame_times.size, -1)
+        history = self.amp.features_batch(qpos, qvel, self._data).reshape(times.size, k, -1)
+        return qpos[k - 1::k].copy(), qvel[k - 1::k].copy(), history
+
+    def default_pose(self):
+        """The model's qpos0 (joint angles 0: standing, arms down) at the origin, feet on the floor."""
+        qpos = self.model.qpos0.copy()
+        qpos[0:2] = 0.0
+        qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+        qpos[2] += self.lift_margin - self.lowest(qpos)
+        return self.explicit(qpos, np.zeros(self.model.nv))
+
+    def explicit(self, qpos: np.ndarray, qvel: np.ndarray):
+        """An entry for a given state, as is (no lift), its frame repeated as history."""
+        qpos = np.asarray(qpos, dtype=np.float64).reshape(1, -1)
+        qvel = np.asarray(qvel, dtype=np.float64).reshape(1, -1)
+        frame = self.amp.features_batch(qpos, qvel, self._data)
+        return qpos, qvel, np.repeat(frame[:, None, :], self.amp.num_frames, axis=1)
+
+    def choose(self, u_clip: np.ndarray, u_time: np.ndarray) -> np.ndarray:
+        """Reference entries for uniforms in [0, 1): clip by library weight, grid time uniform."""
+        clip = np.minimum(np.searchsorted(self.cum_weights, u_clip, side="right"), self.clip_count.size - 1)
+        offset = np.minimum((u_time * self.clip_count[clip]).astype(np.int64), self.clip_count[clip] - 1)
+        return self.clip_start[clip] + offset
+
+
+# ---------------------------------------------------------------------------------------------------
+# The batched engine
+# ---------------------------------------------------------------------------------------------------
+
+class HumanoidBatch:
+    """N humanoid envs on one prepared MjModel (one MjData each); every step advances all of them.
+
+    No auto-reset: the caller resets finished envs with :meth:`reset_envs`. State arrays (``obs``,
+    ``amp_obs``, ...) are preallocated and overwritten in place; copy what must outlive the next call.
+    Each env draws from its own np.random.Generator (``rngs``, spawned from ``seed``).
+    """
+
+    def __init__(self, config: EnvConfig, num_envs: int, model: mujoco.MjModel | None = None,
+                 library: motions.MotionLibrary | None = None, seed: int | None = None):
+        config.validate()
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.config = config
+        self.num_envs = n = int(num_envs)
+        self.model = m = prepare_model(config, model)
+        self.substeps = config.substeps
+        self.control_dt = config.control_dt
+        self.max_episode_steps = config.max_episode_steps
+        self.library = library if library is not None else motions.MotionLibrary(
+            list(config.motions), model=m, amp_num_frames=config.amp_num_frames, amp_dt=config.control_dt)
+        if self.library.amp.num_frames != config.amp_num_frames:
+            raise ValueError(f"library stacks {self.library.amp.num_frames} AMP frames, "
+                             f"config.amp_num_frames = {config.amp_num_frames}")
+        if abs(self.library.amp_dt - config.control_dt) > 1e-9:
+            raise ValueError(f"library amp_dt {self.library.amp_dt} != control step {config.control_dt}: "
+                             "demonstrations and policy samples would be spaced differently")
+        self.amp = AmpObservation(m, config.amp_num_frames)
+        self.actions = ActionMap(m, config.action_scale)
+        self.root_id = self.amp.root_id
+        self.key_ids = self.amp.key_ids
+        self.starts = StartStates(m, self.library, self.amp, config.control_dt, config.reset_lift_margin,
+                                  config.rsi_grid_hz)
+        self._fall_geom = _fall_geom_mask(m)
+        self._clip_speed = np.array([self.library.target_speed(c) for c in range(self.library.num_clips)])
+
+        self.frame_size = self.amp.frame_size
+        self.observation_size = self.frame_size + task.TASK_OBS_SIZE
+        self.action_size = self.actions.size
+        self.amp_obs_size = self.amp.size
+
+        self.datas = [mujoco.MjData(m) for _ in range(n)]
+        self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
+
+        # Per-env state, preallocated (rows = envs).
+        self.qpos = np.zeros((n, m.nq))
+        self.qvel = np.zeros((n, m.nv))
+        self.xpos = np.zeros((n, m.nbody, 3))
+        self.xmat = np.zeros((n, m.nbody, 9))
+        self.contact_fall = np.zeros(n, dtype=bool)
+        self.history = np.zeros((n, self.amp.num_frames, self.frame_size))  # AMP frames, oldest first
+        self.obs = np.zeros((n, self.observation_size), dtype=np.float32)
+        self.amp_obs = np.zeros((n, self.amp_obs_size), dtype=np.float32)
+        self.targets = np.zeros((n, 2))
+        self.v_star = np.zeros(n)
+        self.heading = np.zeros(n)
+        self.prev_root_xy = np.zeros((n, 2))
+        self.episode_steps = np.zeros(n, dtype=np.int64)
+        self.episode_return = np.zeros(n)
+        self.targets_reached = np.zeros(n, dtype=np.int64)
+        self.clip_ids = np.zeros(n, dtype=np.int64)
+        self.clip_times = np.zeros(n)
+        self.from_default_pose = np.zeros(n, dtype=bool)
+        self.physics_seconds = 0.0  # wall time inside mj_step1/2 during step() (overhead benchmark)
+
+    # ------------------------------------------------------------------ resets
+    def reseed(self, index: int, seed: int | None) -> None:
+        self.rngs[index] = np.random.default_rng(seed)
+
+    def reset_envs(self, indices, options: dict[str, Any] | None = None) -> None:
+        """Reset the listed envs (reference state or default pose) and write their first observations.
+
+        ``options`` (tests and evaluation; applies to every listed env): ``"default_pose": bool`` forces
+        the start kind; ``"clip_id"`` and/or ``"time"`` fix the reference frame (an exact, not gridded,
+        time); ``"qpos"`` (+ ``"qvel"``) start from an explicit state (not lifted, frame repeated as
+        history); ``"target_xy"`` fixes the first target.
+        """
+        options = options or {}
+        idx = np.atleast_1d(np.asarray(indices, dtype=np.int64))
+        st, cfg, m = self.starts, self.config, self.model
+        u = np.empty((idx.size, 6))  # clip, time, default?, yaw, target distance, target angle
+        for row, i in enumerate(idx):
+            u[row] = self.rngs[i].random(6)
+        default = u[:, 2] < cfg.default_pose_share
+        if "default_pose" in options:
+            default[:] = bool(options["default_pose"])
+        entry = np.where(default, st.default_entry, st.choose(u[:, 0], u[:, 1]))
+        yaw = np.where(default, np.pi * (2.0 * u[:, 3] - 1.0), 0.0)
+        qpos, qvel, history = st.qpos[entry], st.qvel[entry], st.history[entry]
+        clip_ids, times = st.clip_id[entry], st.time[entry]
+        if "qpos" in options:
+            qpos, qvel, history = st.explicit(options["qpos"], options.get("qvel", np.zeros(m.nv)))
+            default[:], yaw[:], clip_ids, times = False, 0.0, np.where(clip_ids < 0, 0, clip_ids), times
+        elif not default.all() and ("clip_id" in options or "time" in options):
+            clip_id = int(options.get("clip_id", clip_ids[0] if clip_ids[0] >= 0 else 0))
+            t = float(options.get("time", times[0]))
+            qpos, qvel, history = st.reference(clip_id, [t])
+            clip_ids, times = np.array([clip_id]), np.array([t])
+        shape = (idx.size,)
+        qpos, qvel = np.broadcast_to(qpos, shape + qpos.shape[1:]), np.broadcast_to(qvel, shape + qvel.shape[1:])
+        self.history[idx] = np.broadcast_to(history, shape + history.shape[1:])
+        self.clip_ids[idx] = np.where(clip_ids < 0, np.minimum(np.searchsorted(st.cum_weights, u[:, 0], "right"),
+                                                               self.library.num_clips - 1), clip_ids)
+        self.clip_times[idx] = times
+        self.from_default_pose[idx] = default
+        for row, i in enumerate(idx):
+            d = self.datas[i]
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = qpos[row]
+            d.qvel[:] = qvel[row]
+            if default[row]:  # the default entry faces +x: turn it (features are heading-invariant)
+                d.qpos[3] = np.cos(0.5 * yaw[row])
+                d.qpos[6] = np.sin(0.5 * yaw[row])
+            mujoco.mj_step1(m, d)  # kinematics, contacts etc. of the start state (see module docstring)
+            self._gather(i)
+        heading = self._headings(idx)
+        root_xy = self.qpos[idx, 0:2]
+        if "target_xy" in options:
+            self.targets[idx] = options["target_xy"]
+        else:
+            self.targets[idx] = task.place_target(root_xy, heading, u[:, 4], u[:, 5], cfg.target_distance,
+                                                  cfg.target_angle)
+        self.v_star[idx] = cfg.target_speed if cfg.target_speed is not None else self._clip_speed[self.clip_ids[idx]]
+        self.prev_root_xy[idx] = root_xy
+        self.episode_steps[idx] = 0
+        self.episode_return[idx] = 0.0
+        self.targets_reached[idx] = 0
+        self.heading[idx] = heading
+        self.obs[idx, :self.frame_size] = self.history[idx, -1]
+        self.obs[idx, self.frame_size:] = task.target_in_heading_frame(root_xy, heading, self.targets[idx])
+        self.amp_obs[idx] = self.history[idx].reshape(idx.size, self.amp_obs_size)
+
+    # --------------------------------------------------------------- stepping
+    def step(self, actions: np.ndarray):
+        """Advance every env by one control step.
+
+        Returns (reward (N,), terminated (N,), truncated (N,), reached (N,), unstable (N,)); the new
+        observations are in ``self.obs`` / ``self.amp_obs``.
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, self.action_size):
+            raise ValueError(f"actions must have shape {(self.num_envs, self.action_size)}, got {actions.shape}")
+        targets = self.actions.targets(actions)
+        m, substeps, step1, step2 = self.model, self.substeps, mujoco.mj_step1, mujoco.mj_step2
+        ids, identity = self.actions.actuator_ids, self.actions.identity
+        t0 = time.perf_counter()
+        for i, d in enumerate(self.datas):
+            if identity:
+                d.ctrl[:] = targets[i]
+            else:
+                d.ctrl[ids] = targets[i]
+            for _ in range(substeps):
+                step2(m, d)
+                step1(m, d)
+        self.physics_seconds += time.perf_counter() - t0
+        for i in range(self.num_envs):
+            self._gather(i)
+        self.episode_steps += 1
+        cfg = self.config
+
+        root_xy = self.qpos[:, 0:2]
+        vel_xy = (root_xy - self.prev_root_xy) * cfg.control_hz
+        reward = task.task_reward(root_xy, vel_xy, self.targets, self.v_star)
+        self.episode_return += reward
+        self.prev_root_xy[:] = root_xy
+
+        unstable = ~np.isfinite(self.qvel).all(axis=1) | ~np.isfinite(self.qpos).all(axis=1)
+        unstable |= (np.abs(self.qvel).max(axis=1) > MAX_ABS_QVEL) | (np.abs(self.qpos).max(axis=1) > MAX_ABS_QPOS)
+        fell = self.qpos[:, 2] < cfg.fall_height
+        if cfg.fall_on_contact:
+            fell |= self.contact_fall
+        if cfg.termination_grace_steps:
+            fell &= self.episode_steps > cfg.termination_grace_steps
+        terminated = fell | unstable
+        truncated = (self.episode_steps >= self.max_episode_steps) & ~terminated
+
+        heading = self._headings(slice(None))
+        self.heading[:] = heading
+        reached = task.target_reached(root_xy, self.targets, cfg.target_reached_radius)
+        if reached.any():
+            idx = np.flatnonzero(reached)
+            self.targets_reached[idx] += 1
+            u = np.array([self.rngs[i].random(2) for i in idx])
+            self.targets[idx] = task.place_target(root_xy[idx], heading[idx], u[:, 0], u[:, 1],
+                                                  cfg.target_distance, cfg.target_angle)
+
+        frames = features_from_kinematics(self.xpos[:, self.root_id], self.xmat[:, self.root_id].reshape(-1, 3, 3),
+                                          self.qpos, self.qvel, self.xpos[:, self.key_ids])
+        if self.amp.num_frames > 1:
+            self.history[:, :-1] = self.history[:, 1:]
+        self.history[:, -1] = frames
+        self.obs[:, :self.frame_size] = frames
+        self.obs[:, self.frame_size:] = task.target_in_heading_frame(root_xy, heading, self.targets)
+        self.amp_obs[:] = self.history.reshape(self.num_envs, self.amp_obs_size)
+        return reward, terminated, truncated, reached, unstable
+
+    def _gather(self, i: int) -> None:
+        """Copy env i's state, kinematics and fall-contact flag into the batch arrays."""
+        d = self.datas[i]
+        self.qpos[i] = d.qpos
+        self.qvel[i] = d.qvel
+        self.xpos[i] = d.xpos
+        self.xmat[i] = d.xmat
+        self.contact_fall[i] = d.ncon > 0 and bool(self._fall_geom[d.contact.geom].any())
+
+    def _headings(self, idx) -> np.ndarray:
+        rot = self.xmat[idx, self.root_id]
+        return np.arctan2(rot[:, 3], rot[:, 0])  # yaw of the root x axis: atan2(R[1,0], R[0,0])
+
+
+# ---------------------------------------------------------------------------------------------------
+# Single env, Gymnasium conventions
+# ---------------------------------------------------------------------------------------------------
+
+class HumanoidEnv:
+    """One humanoid env: ``reset(seed=None, options=None) -> (obs, info)``,
+    ``step(action) -> (obs, reward, terminated, truncated, info)``.
+
+    Deterministic given the seed passed to ``reset`` (its own np.random.Generator). ``info`` holds
+    ``amp_obs`` (float32, amp_obs_size), ``target_xy``, ``target_reached`` (this step),
+    ``targets_reached`` and ``episode_step`` (this episode), ``fell``, ``unstable``, ``clip_id``,
+    ``default_pose``. ``model`` (if given) is copied, never modified.
+    """
+
+    def __init__(self, config: EnvConfig | None = None, model: mujoco.MjModel | None = None,
+                 library: motions.MotionLibrary | None = None):
+        self.config = config if config is not None else EnvConfig()
+        self._batch = HumanoidBatch(self.config, 1, model=model, library=library)
+        self.observation_size = self._batch.observation_size
+        self.action_size = self._batch.action_size
+        self.amp_obs_size = self._batch.amp_obs_size
+        self.joint_names = self._batch.actions.joint_names
+        self._needs_reset = True
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self._batch.model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._batch.datas[0]
+
+    @property
+    def library(self) -> motions.MotionLibrary:
+        return self._batch.library
+
+    @property
+    def target_xy(self) -> np.ndarray:
+        return self._batch.targets[0].copy()
+
+    def action_for_targets(self, joint_targets: np.ndarray) -> np.ndarray:
+        """The normalised action whose PD targets are ``joint_targets`` (28 angles, qpos order)."""
+        return self._batch.actions.actions_for_targets(joint_targets)
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._batch.reseed(0, seed)
+        self._batch.reset_envs([0], options)
+        self._needs_reset = False
+        return self._batch.obs[0].copy(), self._info(reached=False, fell=False, unstable=False)
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        reward, terminated, truncated, reached, unstable = self._batch.step(np.asarray(action).reshape(1, -1))
+        info = self._info(reached=bool(reached[0]), fell=bool(terminated[0] and not unstable[0]),
+                          unstable=bool(unstable[0]))
+        return self._batch.obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def _info(self, reached: bool, fell: bool, unstable: bool) -> dict[str, Any]:
+        b = self._batch
+        return {
+            "amp_obs": b.amp_obs[0].copy(),
+            "target_xy": b.targets[0].copy(),
+            "target_reached": reached,
+            "targets_reached": int(b.targets_reached[0]),
+            "episode_step": int(b.episode_steps[0]),
+            "fell": fell,
+            "unstable": unstable,
+            "clip_id": int(b.clip_ids[0]),
+            "clip_time": float(b.clip_times[0]),
+            "default_pose": bool(b.from_default_pose[0]),
+        }

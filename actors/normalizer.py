@@ -1,0 +1,101 @@
+"""Running mean / variance normaliser for observations and AMP observations.
+
+Role in the data flow
+---------------------
+* The learner owns the authoritative normalisers: it calls :meth:`RunningNormalizer.update`
+  on every batch of raw observations the actors send back, and broadcasts
+  :meth:`RunningNormalizer.state_dict` (plain numpy arrays + a float count,
+  msgpack friendly) together with the network weights.
+* Rollout actors load the broadcast statistics with :meth:`load_state_dict` and
+  call :meth:`normalize` before the policy and the discriminator snapshot; they
+  never update the statistics themselves, so every actor normalises with the
+  same numbers the learner trained with.
+
+Statistics are float64 and merged batch by batch with Chan et al.'s parallel
+update (the batch form of Welford), so the result equals the population
+mean / variance (``ddof=0``) of everything seen, in any batching.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+import torch
+
+__all__ = ["RunningNormalizer"]
+
+
+class RunningNormalizer:
+    """``normalize(x) = clip((x - mean) / sqrt(var + eps), -clip, clip)`` with running statistics.
+
+    Before any update ``mean = 0`` and ``var = 1`` (identity up to ``eps``).
+    ``clip=None`` disables clipping.
+    """
+
+    def __init__(self, size: int, clip: float | None = 5.0, eps: float = 1e-8):
+        if int(size) <= 0:
+            raise ValueError(f"size must be positive, got {size}")
+        if clip is not None and clip <= 0:
+            raise ValueError(f"clip must be positive or None, got {clip}")
+        if eps < 0:
+            raise ValueError(f"eps must be >= 0, got {eps}")
+        self.size = int(size)
+        self.clip = None if clip is None else float(clip)
+        self.eps = float(eps)
+        self.mean = np.zeros(self.size, dtype=np.float64)
+        self.var = np.ones(self.size, dtype=np.float64)
+        self.count = 0.0
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(self.var + self.eps)
+
+    def update(self, batch) -> None:
+        """Merge a batch of shape ``(..., size)`` (numpy or torch) into the statistics."""
+        if isinstance(batch, torch.Tensor):
+            batch = batch.detach().cpu().numpy()
+        x = np.asarray(batch, dtype=np.float64)
+        if x.ndim == 0 or x.shape[-1] != self.size:
+            raise ValueError(f"batch shape {x.shape} does not end in size {self.size}")
+        x = x.reshape(-1, self.size)
+        n = x.shape[0]
+        if n == 0:
+            return
+        if not np.all(np.isfinite(x)):
+            raise ValueError("batch contains non-finite values; refusing to corrupt the running statistics")
+        b_mean = x.mean(axis=0)
+        b_var = x.var(axis=0)
+        total = self.count + n
+        delta = b_mean - self.mean
+        m2 = self.var * self.count + b_var * n + delta ** 2 * (self.count * n / total)
+        self.mean = self.mean + delta * (n / total)
+        self.var = m2 / total
+        self.count = total
+
+    def normalize(self, x):
+        """Normalise numpy (returns float32) or torch (keeps dtype / device) input of shape ``(..., size)``."""
+        if x.shape[-1] != self.size:
+            raise ValueError(f"input shape {tuple(x.shape)} does not end in size {self.size}")
+        if isinstance(x, torch.Tensor):
+            mean = torch.as_tensor(self.mean, dtype=x.dtype, device=x.device)
+            std = torch.as_tensor(self.std, dtype=x.dtype, device=x.device)
+            y = (x - mean) / std
+            return y if self.clip is None else torch.clamp(y, -self.clip, self.clip)
+        y = (np.asarray(x, dtype=np.float64) - self.mean) / self.std
+        if self.clip is not None:
+            y = np.clip(y, -self.clip, self.clip)
+        return y.astype(np.float32)
+
+    def state_dict(self) -> dict:
+        """``{'mean': float64 array, 'var': float64 array, 'count': float}`` (copies)."""
+        return {"mean": self.mean.copy(), "var": self.var.copy(), "count": float(self.count)}
+
+    def load_state_dict(self, state: Mapping) -> None:
+        mean = np.asarray(state["mean"], dtype=np.float64).copy()
+        var = np.asarray(state["var"], dtype=np.float64).copy()
+        count = float(state["count"])
+        if mean.shape != (self.size,) or var.shape != (self.size,):
+            raise ValueError(f"state shapes mean {mean.shape}, var {var.shape} != ({self.size},)")
+        if count < 0 or np.any(var < 0) or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
+            raise ValueError("invalid normaliser state (negative count/var or non-finite values)")
+        self.mean, self.var, self.count = mean, var, count

@@ -1,0 +1,165 @@
+"""The rollout actor: runs N humanoid envs with the current policy and returns one trajectory batch.
+
+Data flow: learner ``broadcast`` (policy, discriminator, normalisers, weights; one ``ray.put``) ->
+**RolloutWorker.sample** -> (a) a ``trajectory`` batch back to the learner, (b) a ``RewardReport``
+of the batch's raw reward magnitudes (mean |r_task|, mean |r_style|, count) sent straight to the
+balancer service, not through the learner.
+
+The style reward is computed here, with the discriminator snapshot of the broadcast, so the batch
+already holds both raw rewards; the learner combines them with the balancer's weights. An actor
+never samples with a mix of versions: a broadcast is decoded and validated whole before any of it
+is loaded, and a batch records the three versions it was made under.
+
+``RolloutWorker`` is a plain class (usable and testable without Ray); ``RolloutActor`` is its Ray
+actor form.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+import numpy as np
+import ray
+import torch
+
+from balancer.messages import RewardReport, encode_report
+
+from .env_config import EnvConfig
+from .messages import make_codec, unpack_normalizer
+from .networks import ActorCritic, Discriminator, load_arrays, style_reward
+from .normalizer import RunningNormalizer
+from .vec_env import VecHumanoidEnv
+
+
+class RolloutWorker:
+    """One actor's envs, policy and discriminator snapshot (see module docstring)."""
+
+    def __init__(self, actor_id: str, env_config: dict, num_envs: int = 16, horizon: int = 32, seed: int = 0,
+                 policy_hidden: Sequence[int] = (256, 256), disc_hidden: Sequence[int] = (256, 256),
+                 activation: str = "relu", init_log_std: float = -1.0, style_form: str = "lsgan",
+                 balancer_name: str | None = None, balancer_namespace: str | None = None,
+                 torch_threads: int = 1):
+        torch.set_num_threads(torch_threads)
+        self.actor_id = actor_id
+        self.horizon = int(horizon)
+        self.style_form = style_form
+        self.codec = make_codec()
+        self.env = VecHumanoidEnv(EnvConfig.from_dict(env_config), num_envs=num_envs, seed=seed)
+        self.obs_size, self.action_size = self.env.observation_size, self.env.action_size
+        self.amp_obs_size = self.env.amp_obs_size
+        self.policy = ActorCritic(self.obs_size, self.action_size, policy_hidden, activation, init_log_std)
+        self.disc = Discriminator(self.amp_obs_size, disc_hidden, activation)
+        self.obs_norm = RunningNormalizer(self.obs_size)
+        self.amp_norm = RunningNormalizer(self.amp_obs_size)
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.versions = (-1, -1, -1)
+        self.seq = 0
+        self._balancer = None
+        self._balancer_name, self._balancer_namespace = balancer_name, balancer_namespace
+        self.obs, _ = self.env.reset(seed=seed)
+
+    # ------------------------------------------------------------------ helpers
+    def sizes(self) -> dict[str, int]:
+        return {"obs": self.obs_size, "action": self.action_size, "amp_obs": self.amp_obs_size,
+                "num_envs": self.env.num_envs, "horizon": self.horizon}
+
+    def _balancer_handle(self):
+        if self._balancer is None and self._balancer_name is not None:
+            self._balancer = ray.get_actor(self._balancer_name, namespace=self._balancer_namespace)
+        return self._balancer
+
+    def load_broadcast(self, data: bytes) -> tuple[int, int, int]:
+        """Decode and apply a broadcast; nothing is applied unless all of it is valid."""
+        msg = self.codec.decode(data, expect="broadcast")
+        versions = (msg["policy_version"], msg["disc_version"], msg["weights_version"])
+        if versions == self.versions:
+            return versions
+        obs_norm, amp_norm = RunningNormalizer(self.obs_size), RunningNormalizer(self.amp_obs_size)
+        obs_norm.load_state_dict(unpack_normalizer(msg["obs_norm"]))
+        amp_norm.load_state_dict(unpack_normalizer(msg["amp_norm"]))
+        policy_before = {k: v.clone() for k, v in self.policy.state_dict().items()}
+        try:
+            load_arrays(self.policy, msg["policy"])
+            load_arrays(self.disc, msg["disc"])
+        except ValueError:
+            self.policy.load_state_dict(policy_before)
+            raise
+        self.obs_norm, self.amp_norm = obs_norm, amp_norm
+        self.versions = versions
+        return versions
+
+    # ------------------------------------------------------------------ sampling
+    def sample(self, broadcast: bytes) -> tuple[bytes, Any]:
+        """Roll out ``horizon`` steps of every env; returns (encoded trajectory, balancer ack ref or None)."""
+        start = time.perf_counter()
+        policy_version, disc_version, weights_version = self.load_broadcast(broadcast)
+        T, N = self.horizon, self.env.num_envs
+        obs_buf = np.empty((T, N, self.obs_size), np.float32)
+        act_buf = np.empty((T, N, self.action_size), np.float32)
+        logp_buf = np.empty((T, N), np.float32)
+        val_buf = np.empty((T, N), np.float32)
+        task_buf = np.empty((T, N), np.float32)
+        amp_buf = np.empty((T, N, self.amp_obs_size), np.float32)
+        term_buf = np.empty((T, N), bool)
+        trunc_buf = np.empty((T, N), bool)
+        final_obs = np.zeros((T, N, self.obs_size), np.float32)
+        episodes = dict.fromkeys(("episodes", "length_sum", "falls", "targets_reached", "return_sum",
+                                  "targets_reached_steps"), 0.0)
+        obs = self.obs
+        for t in range(T):
+            action, logp, value = self.policy.act(self.obs_norm.normalize(obs), generator=self.generator)
+            action_np = action.numpy()
+            next_obs, reward, terminated, truncated, info = self.env.step(action_np)
+            obs_buf[t] = obs
+            act_buf[t] = action_np
+            logp_buf[t] = logp.numpy()
+            val_buf[t] = value.numpy()
+            task_buf[t] = reward
+            amp_buf[t] = info["amp_obs"]
+            term_buf[t] = terminated
+            trunc_buf[t] = truncated
+            if truncated.any():
+                final_obs[t, truncated] = info["final_obs"][truncated]
+            done = info["done"]
+            if done.any():
+                episodes["episodes"] += float(done.sum())
+                episodes["length_sum"] += float(info["episode_length"].sum())
+                episodes["falls"] += float(info["fell"].sum())
+                episodes["targets_reached"] += float(info["episode_targets_reached"].sum())
+                episodes["return_sum"] += float(info["episode_return"].sum())
+            episodes["targets_reached_steps"] += float(info["target_reached"].sum())
+            obs = next_obs
+        self.obs = obs
+
+        with torch.no_grad():
+            logits = self.disc(self.amp_norm.normalize(torch.from_numpy(amp_buf.reshape(T * N, -1))))
+            style = style_reward(logits, self.style_form).reshape(T, N).numpy().astype(np.float32)
+            final_values = np.zeros((T, N), np.float32)
+            if trunc_buf.any():
+                final_values[trunc_buf] = self.policy.value(self.obs_norm.normalize(final_obs[trunc_buf])).numpy()
+            last_values = self.policy.value(self.obs_norm.normalize(obs)).numpy().astype(np.float32)
+        if not (np.all(np.isfinite(style)) and np.all(np.isfinite(task_buf))):
+            raise FloatingPointError(f"actor {self.actor_id}: non-finite rewards under policy version "
+                                     f"{policy_version} / discriminator version {disc_version}")
+
+        self.seq += 1
+        task_abs, style_abs = float(np.abs(task_buf).mean()), float(np.abs(style).mean())
+        ack = None
+        balancer = self._balancer_handle()
+        if balancer is not None:
+            report = RewardReport(actor_id=self.actor_id, seq=self.seq, task=task_abs, style=style_abs,
+                                  count=T * N, weights_version=weights_version)
+            ack = balancer.report.remote(encode_report(report))
+        payload = {
+            "actor_id": self.actor_id, "seq": self.seq, "policy_version": policy_version,
+            "disc_version": disc_version, "weights_version": weights_version,
+            "obs": obs_buf, "actions": act_buf, "log_probs": logp_buf, "values": val_buf,
+            "task_rewards": task_buf, "style_rewards": style, "amp_obs": amp_buf,
+            "terminated": term_buf, "truncated": trunc_buf, "final_values": final_values,
+            "last_values": last_values, "task_abs_mean": task_abs, "style_abs_mean": style_abs,
+            "episodes": episodes, "sample_seconds": time.perf_counter() - start,
+        }
+        return self.codec.encode("trajectory", payload), ack
+
+
+RolloutActor = ray.remote(num_cpus=1)(RolloutWorker)

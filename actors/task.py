@@ -1,0 +1,71 @@
+"""The target-location task: reach a point on the ground while staying up (AMP paper, Peng et al. 2021).
+
+Where this sits in the data flow: motions (the clip's speed v*) -> env (calls these pure functions every
+control step) -> rollout actor (task reward r_task, next to the discriminator's style reward) ->
+learner / balancer (which weights r_task against r_style).
+
+Everything here is a pure numpy function of arrays; leading dimensions broadcast (one env or N envs).
+
+Reward:  r_task = 0.7 exp(-0.5 d^2) + 0.3 exp(-max(0, v* - u.v)^2)
+  d: horizontal distance root -> target, u: unit vector root -> target, v: root horizontal velocity,
+  v*: target speed. When d is (numerically) zero, u is undefined and the velocity term is taken as 1
+  (the character is on the target; in practice targets are resampled well before, at d < 0.5 m).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: Size of the task observation: the target's (x, y) in the character's heading frame.
+TASK_OBS_SIZE = 2
+
+POSITION_WEIGHT = 0.7
+VELOCITY_WEIGHT = 0.3
+POSITION_SCALE = 0.5  # exp(-POSITION_SCALE * d^2)
+_EPS = 1e-9
+
+
+def task_reward(root_xy, root_vel_xy, target_xy, v_star) -> np.ndarray:
+    """r_task for horizontal root position/velocity (..., 2), target (..., 2) and speed v* (...)."""
+    root_xy = np.asarray(root_xy, dtype=float)
+    delta = np.asarray(target_xy, dtype=float) - root_xy
+    dist = np.sqrt(np.sum(delta * delta, axis=-1))
+    safe = np.where(dist > _EPS, dist, 1.0)
+    speed_towards = np.sum(delta * np.asarray(root_vel_xy, dtype=float), axis=-1) / safe
+    shortfall = np.maximum(0.0, np.asarray(v_star, dtype=float) - speed_towards)
+    vel_term = np.where(dist > _EPS, np.exp(-shortfall * shortfall), 1.0)
+    return POSITION_WEIGHT * np.exp(-POSITION_SCALE * dist * dist) + VELOCITY_WEIGHT * vel_term
+
+
+def horizontal_distance(root_xy, target_xy) -> np.ndarray:
+    delta = np.asarray(target_xy, dtype=float) - np.asarray(root_xy, dtype=float)
+    return np.sqrt(np.sum(delta * delta, axis=-1))
+
+
+def target_reached(root_xy, target_xy, radius: float) -> np.ndarray:
+    """True where the root is within ``radius`` (horizontal) of the target."""
+    return horizontal_distance(root_xy, target_xy) < radius
+
+
+def place_target(root_xy, heading, u_distance, u_angle,
+                 distance_range: tuple[float, float], angle_range: tuple[float, float]) -> np.ndarray:
+    """Targets (..., 2) from uniforms u in [0, 1): distance and direction (relative to the heading)
+    uniform in their ranges. The env draws the uniforms from each env's own generator."""
+    dist = distance_range[0] + np.asarray(u_distance, dtype=float) * (distance_range[1] - distance_range[0])
+    angle = np.asarray(heading, dtype=float) + angle_range[0] + np.asarray(u_angle, dtype=float) * (
+        angle_range[1] - angle_range[0])
+    return np.asarray(root_xy, dtype=float) + dist[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+
+
+def sample_target(rng: np.random.Generator, root_xy, heading: float,
+                  distance_range: tuple[float, float], angle_range: tuple[float, float]) -> np.ndarray:
+    """A new target (2,) at a uniform distance and direction (relative to ``heading``) from the root."""
+    u = rng.random(2)
+    return place_target(np.asarray(root_xy, dtype=float)[:2], heading, u[0], u[1], distance_range, angle_range)
+
+
+def target_in_heading_frame(root_xy, heading, target_xy) -> np.ndarray:
+    """The target relative to the root, rotated by -heading (x forward, y left), shape (..., 2)."""
+    delta = np.asarray(target_xy, dtype=float) - np.asarray(root_xy, dtype=float)
+    c = np.cos(heading)
+    s = np.sin(heading)
+    return np.stack([c * delta[..., 0] + s * delta[..., 1], -s * delta[..., 0] + c * delta[..., 1]], axis=-1)

@@ -1,0 +1,118 @@
+"""N humanoid envs stepped together, with auto-reset and batched numpy outputs, for the rollout actor.
+
+Where this sits in the data flow: motions -> env (HumanoidBatch, the vectorised engine in env.py) ->
+**VecHumanoidEnv** -> rollout actor (runs the policy on ``obs``, the discriminator on
+``info["amp_obs"]``, bootstraps truncated episodes from ``info["final_obs"]``) -> learner / balancer.
+
+All envs share one prepared MjModel (each has its own MjData and np.random.Generator, spawned from
+``seed``). Every step advances all envs; envs whose episode ended (terminated or truncated) are reset
+at once, so the returned ``obs`` row is already the first observation of the next episode.
+
+``step(actions (N, action_size))`` returns ``(obs, reward, terminated, truncated, info)``:
+    obs         (N, observation_size) float32   (post-reset rows for finished envs)
+    reward      (N,) float32                    task reward r_task of the transition
+    terminated  (N,) bool                       fell (or numerically unstable): do not bootstrap
+    truncated   (N,) bool                       time limit: bootstrap from final_obs
+    info["amp_obs"]     (N, amp_obs_size) float32  AMP obs of the transition (pre-reset for finished envs)
+    info["final_obs"]   (N, observation_size) float32  last obs of the transition (= obs for running envs)
+    info["done"]        (N,) bool  terminated | truncated
+    info["target_reached"] (N,) bool, info["fell"] (N,) bool, info["unstable"] (N,) bool (this step)
+    info["episode_length"], info["episode_return"], info["episode_targets_reached"] (N,): the finished
+        episode's length (control steps), summed r_task and targets reached; 0 where not done.
+Arrays are fresh copies (safe to keep). ``stats()`` gives running totals (episodes, falls, ...).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+
+import motions
+
+from .env import HumanoidBatch
+from .env_config import EnvConfig
+
+
+class VecHumanoidEnv:
+    """``num_envs`` humanoid envs on one MjModel with auto-reset (see module docstring)."""
+
+    def __init__(self, config: EnvConfig | None = None, num_envs: int = 16, seed: int | None = None,
+                 model: mujoco.MjModel | None = None, library: motions.MotionLibrary | None = None):
+        self.config = config if config is not None else EnvConfig()
+        self.batch = HumanoidBatch(self.config, num_envs, model=model, library=library, seed=seed)
+        self.num_envs = self.batch.num_envs
+        self.observation_size = self.batch.observation_size
+        self.action_size = self.batch.action_size
+        self.amp_obs_size = self.batch.amp_obs_size
+        self.joint_names = self.batch.actions.joint_names
+        self._totals = dict.fromkeys(
+            ("steps", "episodes", "falls", "truncations", "unstable", "targets_reached", "episode_steps"), 0)
+        self._needs_reset = True
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self.batch.model
+
+    def action_for_targets(self, joint_targets: np.ndarray) -> np.ndarray:
+        """Normalised actions (..., action_size) whose PD targets are the joint angles ``joint_targets``."""
+        return self.batch.actions.actions_for_targets(joint_targets)
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every env (``seed`` re-spawns the per-env generators); returns (obs, {"amp_obs"})."""
+        b = self.batch
+        if seed is not None:
+            for i, s in enumerate(np.random.SeedSequence(seed).spawn(self.num_envs)):
+                b.rngs[i] = np.random.default_rng(s)
+        b.reset_envs(np.arange(self.num_envs))
+        self._needs_reset = False
+        return b.obs.copy(), {"amp_obs": b.amp_obs.copy()}
+
+    def step(self, actions: np.ndarray):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        b = self.batch
+        reward, terminated, truncated, reached, unstable = b.step(actions)
+        done = terminated | truncated
+        final_obs = b.obs.copy()
+        amp_obs = b.amp_obs.copy()
+        n = self.num_envs
+        ep_len = np.zeros(n, dtype=np.int64)
+        ep_ret = np.zeros(n, dtype=np.float32)
+        ep_targets = np.zeros(n, dtype=np.int64)
+        fell = terminated & ~unstable
+        t = self._totals
+        t["steps"] += n
+        t["targets_reached"] += int(reached.sum())
+        if done.any():
+            idx = np.flatnonzero(done)
+            ep_len[idx] = b.episode_steps[idx]
+            ep_ret[idx] = b.episode_return[idx]
+            ep_targets[idx] = b.targets_reached[idx]
+            t["episodes"] += idx.size
+            t["falls"] += int(fell.sum())
+            t["truncations"] += int(truncated.sum())
+            t["unstable"] += int(unstable.sum())
+            t["episode_steps"] += int(ep_len.sum())
+            b.reset_envs(idx)
+        info = {
+            "amp_obs": amp_obs,
+            "final_obs": final_obs,
+            "done": done,
+            "target_reached": reached,
+            "fell": fell,
+            "unstable": unstable,
+            "episode_length": ep_len,
+            "episode_return": ep_ret,
+            "episode_targets_reached": ep_targets,
+        }
+        return b.obs.copy(), reward.astype(np.float32), terminated, truncated, info
+
+    def stats(self) -> dict[str, float]:
+        """Running totals since construction: steps, episodes, falls, truncations, unstable,
+        targets_reached, plus mean_episode_length and fall_rate (falls / episodes)."""
+        t = dict(self._totals)
+        episodes = max(1, t["episodes"])
+        t["mean_episode_length"] = t.pop("episode_steps") / episodes
+        t["fall_rate"] = t["falls"] / episodes
+        return {k: float(v) for k, v in t.items()}

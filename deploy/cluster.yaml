@@ -1,0 +1,43 @@
+# Ray cluster for phased-amp:  ray up deploy/cluster.yaml
+# Then, on the head:  phased-amp train --address auto --actors 16 --motion walk --schedule phased
+# Fill in your provider; the rest is the same on any cloud. CPU-only workers are enough for the actors.
+cluster_name: phased-amp
+max_workers: 4
+upscaling_speed: 1.0
+idle_timeout_minutes: 10
+
+provider:
+  type: aws            # or gcp, azure, local (see the Ray cluster launcher docs)
+  region: us-west-2
+
+auth:
+  ssh_user: ubuntu
+
+available_node_types:
+  head:
+    resources: {}
+    node_config:
+      InstanceType: c6i.4xlarge
+  cpu_worker:
+    min_workers: 0
+    max_workers: 4
+    resources: {}
+    node_config:
+      InstanceType: c6i.4xlarge
+
+head_node_type: head
+
+file_mounts:
+  /home/ubuntu/phased-amp: .
+
+setup_commands:
+  - python3 -m venv ~/venv && ~/venv/bin/pip install -c ~/phased-amp/constraints.txt -e ~/phased-amp
+  - echo 'source ~/venv/bin/activate' >> ~/.bashrc
+
+head_start_ray_commands:
+  - ray stop
+  - ray start --head --port=6379 --metrics-export-port=8080 --autoscaling-config=~/ray_bootstrap_config.yaml
+
+worker_start_ray_commands:
+  - ray stop
+  - ray start --address=$RAY_HEAD_IP:6379 --metrics-export-port=8080

@@ -1,0 +1,86 @@
+"""Atomic, validated checkpoints of a training run (``DIR/checkpoints/step-XXXXXXX.pt``).
+
+Data flow: the trainer gathers every piece of state (networks, optimisers, normalisers, replay, the
+balancer service's state, the rollout actors' env and RNG states, counters) into one dict -> this
+module writes it to a temporary file, fsyncs, then renames it into place, so a crash mid-write never
+leaves a half checkpoint under a checkpoint's name, and an older good checkpoint is never replaced by
+a bad one. Loading uses ``torch.load(weights_only=True)`` (no arbitrary code) and checks the format.
+"""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "phased-amp-checkpoint"
+FORMAT_VERSION = 1
+REQUIRED_KEYS = ("format", "format_version", "step", "env_steps", "policy_version", "ppo", "amp",
+                 "obs_norm", "amp_norm", "balancer", "actors", "rng", "config")
+_NAME = re.compile(r"^step-(\d{7,})\.pt$")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, truncated, corrupt or of another format; the message names the file."""
+
+
+def checkpoint_dir(run_dir: Path) -> Path:
+    return Path(run_dir) / "checkpoints"
+
+
+def save_checkpoint(run_dir: Path, state: dict[str, Any], keep: int = 3) -> Path:
+    """Write ``state`` atomically as ``checkpoints/step-<step>.pt``; keep the newest ``keep`` files."""
+    state = {"format": FORMAT, "format_version": FORMAT_VERSION, **state}
+    missing = [k for k in REQUIRED_KEYS if k not in state]
+    if missing:
+        raise CheckpointError(f"refusing to write a checkpoint without {missing}")
+    folder = checkpoint_dir(run_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"step-{int(state['step']):07d}.pt"
+    tmp = folder / f".{path.name}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    load_checkpoint(tmp)  # read it back before it may replace anything
+    os.replace(tmp, path)
+    for old in list_checkpoints(run_dir)[:-keep]:
+        old.unlink(missing_ok=True)
+    return path
+
+
+def list_checkpoints(run_dir: Path) -> list[Path]:
+    folder = checkpoint_dir(run_dir)
+    if not folder.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := _NAME.match(p.name))]
+    return [p for _, p in sorted(found)]
+
+
+def latest_checkpoint(run_dir: Path) -> Path:
+    found = list_checkpoints(run_dir)
+    if not found:
+        raise CheckpointError(f"{checkpoint_dir(run_dir)}: no checkpoint to resume from")
+    return found[-1]
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Load and check a checkpoint; any problem is a CheckpointError naming the file."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError as exc:
+        raise CheckpointError(f"{path}: no such checkpoint") from exc
+    except Exception as exc:  # torch raises many types for truncated / corrupt archives
+        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a phased-amp checkpoint")
+    if state.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format version {state.get('format_version')!r}, "
+                              f"this phased-amp reads {FORMAT_VERSION}")
+    missing = [k for k in REQUIRED_KEYS if k not in state]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint lacks {missing}")
+    return state

@@ -1,0 +1,201 @@
+"""The one configuration object of a training run, its presets, and its validation.
+
+Data flow: the CLI builds a :class:`TrainConfig` from a preset plus command-line overrides, validates
+it once here, and saves it as ``config.json`` in the run folder. Every other part receives its own
+section (``env`` for the rollout actors, ``balancer`` for the balancer service, ``ppo``/``amp`` for the
+learner) and never re-reads the command line.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from actors.env_config import EnvConfig
+from balancer import BalancerConfig
+from learner.amp import AMPConfig
+from learner.ppo import PPOConfig
+
+PRESETS = ("default", "paper")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field."""
+
+
+@dataclass
+class NetworkConfig:
+    """Sizes of the policy/value MLPs and the discriminator (hidden layers)."""
+    policy_hidden: tuple[int, ...] = (256, 256)
+    disc_hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    init_log_std: float = -1.0
+
+    def __post_init__(self):
+        self.policy_hidden = tuple(self.policy_hidden)
+        self.disc_hidden = tuple(self.disc_hidden)
+        for name in ("policy_hidden", "disc_hidden"):
+            sizes = getattr(self, name)
+            if not sizes or not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in sizes):
+                raise ConfigError(f"network.{name} = {sizes!r}: expected positive integer layer sizes")
+        if self.activation not in ("relu", "elu", "tanh", "silu"):
+            raise ConfigError(f"network.activation = {self.activation!r}: expected relu, elu, tanh or silu")
+        if not math.isfinite(self.init_log_std):
+            raise ConfigError(f"network.init_log_std = {self.init_log_std!r}: expected a finite number")
+
+
+@dataclass
+class RunConfig:
+    """What to run and where: sizes of the distributed sampling, counters, output and cluster."""
+    motion: str = "walk"
+    iterations: int = 300
+    actors: int = 2
+    envs_per_actor: int = 16
+    horizon: int = 32
+    seed: int = 0
+    out: str = "runs/walk-phased"
+    address: str | None = None
+    metrics_port: int | None = None
+    overlap: bool = False
+    checkpoint_every: int = 25
+    learner_threads: int = 2
+    status_every: int = 1
+
+    def __post_init__(self):
+        for name in ("iterations", "actors", "envs_per_actor", "horizon", "checkpoint_every",
+                     "learner_threads", "status_every"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"run.{name} = {v!r}: expected an integer >= 1")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ConfigError(f"run.seed = {self.seed!r}: expected an integer >= 0")
+        if not isinstance(self.motion, str) or not self.motion:
+            raise ConfigError(f"run.motion = {self.motion!r}: expected a clip name or path")
+        if self.metrics_port is not None and not (0 <= self.metrics_port <= 65534):
+            raise ConfigError(f"run.metrics_port = {self.metrics_port!r}: expected 0..65534 (0 = any free port)")
+
+    @property
+    def transitions_per_iteration(self) -> int:
+        return self.actors * self.envs_per_actor * self.horizon
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run needs. Sections are the parts' own config types."""
+    preset: str = "default"
+    run: RunConfig = field(default_factory=RunConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    amp: AMPConfig = field(default_factory=AMPConfig)
+    balancer: BalancerConfig = field(default_factory=BalancerConfig)
+
+    def validate(self) -> "TrainConfig":
+        """Cross-section checks (each section validated itself when it was built)."""
+        if self.preset not in PRESETS:
+            raise ConfigError(f"preset = {self.preset!r}: expected one of {PRESETS}")
+        if tuple(self.env.motions) != (self.run.motion,):
+            raise ConfigError(f"env.motions = {self.env.motions!r} does not match run.motion = {self.run.motion!r}")
+        if self.balancer.total_steps != self.run.iterations:
+            raise ConfigError(f"balancer.total_steps = {self.balancer.total_steps} must equal run.iterations "
+                              f"= {self.run.iterations} (training progress = step / total steps)")
+        if self.ppo.minibatch_size > self.run.transitions_per_iteration:
+            raise ConfigError(f"ppo.minibatch_size = {self.ppo.minibatch_size} exceeds the transitions per "
+                              f"iteration ({self.run.transitions_per_iteration} = actors x envs x horizon)")
+        return self
+
+    # ---------------------------------------------------------------- serialisation
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "preset": self.preset,
+            "run": dataclasses.asdict(self.run),
+            "env": self.env.to_dict(),
+            "network": _listify(dataclasses.asdict(self.network)),
+            "ppo": dataclasses.asdict(self.ppo),
+            "amp": _listify(dataclasses.asdict(self.amp)),
+            "balancer": self.balancer.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "TrainConfig":
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"config must be a JSON object, got {type(data).__name__}")
+        known = {"preset", "run", "env", "network", "ppo", "amp", "balancer"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"config: unknown section(s) {unknown}")
+        try:
+            return cls(
+                preset=data.get("preset", "default"),
+                run=_build(RunConfig, data.get("run", {}), "run"),
+                env=EnvConfig.from_dict(data.get("env", {})),
+                network=_build(NetworkConfig, data.get("network", {}), "network"),
+                ppo=_build(PPOConfig, data.get("ppo", {}), "ppo"),
+                amp=_build(AMPConfig, data.get("amp", {}), "amp"),
+                balancer=BalancerConfig.from_dict(data.get("balancer", {})),
+            ).validate()
+        except ConfigError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"config: {exc}") from exc
+
+    def save(self, path: Path) -> None:
+        tmp = Path(path).with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> "TrainConfig":
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{path}: cannot read config: {exc}") from exc
+        return cls.from_dict(data)
+
+
+def _listify(d: dict) -> dict:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def _build(cls, data: Any, section: str):
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config.{section} must be an object")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"config.{section}: unknown field(s) {unknown}")
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:
+    """The named preset with run-section overrides (iterations, actors, motion, ...), validated.
+
+    ``paper``: the seed paper's settings: 2 x 1024 networks, lr 2e-4 actor / 1e-3 critic, clip 0.2,
+    discount 0.95, a 100,000-transition AMP replay buffer, minibatch 32, weights refreshed every 100
+    steps. ``default``: sized for a 2-core CPU (see README, "Presets"): 2 x 256 networks and larger
+    minibatches, everything else as the paper.
+    """
+    if name not in PRESETS:
+        raise ConfigError(f"preset = {name!r}: expected one of {PRESETS}")
+    schedule = run_overrides.pop("schedule", "phased")
+    alpha = run_overrides.pop("alpha", 0.9)
+    update_interval = run_overrides.pop("update_interval", 100)
+    run = RunConfig(**run_overrides)
+    env = EnvConfig(motions=(run.motion,))
+    if name == "paper":
+        network = NetworkConfig(policy_hidden=(1024, 1024), disc_hidden=(1024, 1024))
+        ppo = PPOConfig(clip_eps=0.2, actor_lr=2e-4, critic_lr=1e-3, gamma=0.95, minibatch_size=32)
+        amp = AMPConfig(replay_size=100_000, disc_minibatch_size=32)
+    else:
+        network = NetworkConfig()
+        ppo = PPOConfig(clip_eps=0.2, actor_lr=2e-4, critic_lr=1e-3, gamma=0.95,
+                        minibatch_size=min(512, run.transitions_per_iteration))
+        amp = AMPConfig(replay_size=100_000, disc_minibatch_size=min(512, run.transitions_per_iteration))
+    balancer = BalancerConfig(schedule=schedule, alpha=alpha, update_interval=update_interval,
+                              total_steps=run.iterations)
+    return TrainConfig(preset=name, run=run, env=env, network=network, ppo=ppo, amp=amp,
+                       balancer=balancer).validate()

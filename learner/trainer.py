@@ -1,0 +1,325 @@
+"""The training driver: one learner process, K rollout actors and the balancer service on Ray.
+
+Data flow of one learner step ``s`` (synchronous mode):
+
+1. ``weights = balancer.step(s)``: the balancer's published (w_task, w_style) for this step.
+2. One ``broadcast`` (policy, discriminator, normalisers, weights; all versioned) is encoded and
+   ``ray.put`` once; every actor samples ``horizon`` steps of its envs with it, sends its raw reward
+   magnitudes straight to the balancer, and returns a ``trajectory`` batch.
+3. ``r_total = w_task * r_task + w_style * r_style`` with exactly ``weights`` (kept in
+   ``self.last_combination`` so tests can check the very numbers multiplied) -> GAE -> PPO update.
+4. Discriminator update: agent AMP observations of the batch vs demonstrations from ``motions``.
+5. Normalisers updated, metrics logged, a checkpoint every ``checkpoint_every`` steps.
+
+With ``overlap`` on, the actors already sample step ``s + 1`` with the pre-update policy while the
+learner updates (policy lag 1, recorded as ``policy_lag``).
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import ray
+import torch
+
+import motions
+from actors.messages import make_codec, pack_normalizer
+from actors.networks import ActorCritic, Discriminator, state_to_arrays
+from actors.normalizer import RunningNormalizer
+from actors.rollout import RolloutActor
+from balancer.messages import decode_weights
+from balancer.service import start_balancer
+from learner.amp import AMPDiscriminatorTrainer
+from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
+from learner.config import TrainConfig
+from learner.monitoring import RunMetrics
+from learner.ppo import PPO
+from learner.storage import RolloutStorage
+
+
+def _to_torch_tree(obj: Any) -> Any:
+    """numpy arrays -> tensors (so checkpoints load with ``weights_only=True``)."""
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(obj))
+    if isinstance(obj, dict):
+        return {k: _to_torch_tree(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_torch_tree(v) for v in obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _to_numpy_tree(obj: Any) -> Any:
+    if isinstance(obj, torch.Tensor):
+        return obj.numpy()
+    if isinstance(obj, dict):
+        return {k: _to_numpy_tree(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_numpy_tree(v) for v in obj)
+    return obj
+
+
+class Trainer:
+    """Builds the system for one run folder and runs learner steps (see module docstring)."""
+
+    def __init__(self, config: TrainConfig, run_dir: Path, resume: bool = False, quiet: bool = False):
+        self.config = config.validate()
+        self.run_dir = Path(run_dir)
+        self.quiet = quiet
+        rc = config.run
+        torch.set_num_threads(rc.learner_threads)
+        torch.manual_seed(rc.seed)
+        self.rng = np.random.default_rng(rc.seed)
+        self.generator = torch.Generator().manual_seed(rc.seed)
+        self.codec = make_codec()
+
+        resume_state = None
+        if resume:
+            resume_state = load_checkpoint(latest_checkpoint(self.run_dir))
+            _check_same_run(TrainConfig.from_dict(resume_state["config"]), config, self.run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        config.save(self.run_dir / "config.json")
+
+        if not ray.is_initialized():
+            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+            if rc.address:
+                ray.init(address=rc.address, log_to_driver=True)
+            else:
+                ray.init(num_cpus=max(2, rc.actors), include_dashboard=False, log_to_driver=True,
+                         configure_logging=False)
+            self._owns_ray = True
+        else:
+            self._owns_ray = False
+        self.namespace = ray.get_runtime_context().namespace
+
+        # Sizes come from the model and clip, as the actors will build them.
+        self.library = motions.MotionLibrary(list(config.env.motions), amp_num_frames=config.env.amp_num_frames,
+                                             amp_dt=config.env.control_dt)
+        sizes = self._probe_sizes()
+        self.obs_size, self.action_size, self.amp_obs_size = sizes
+        net = config.network
+        self.actor_critic = ActorCritic(self.obs_size, self.action_size, net.policy_hidden, net.activation,
+                                        net.init_log_std)
+        self.discriminator = Discriminator(self.amp_obs_size, net.disc_hidden, net.activation)
+        self.ppo = PPO(self.actor_critic, config.ppo)
+        self.amp = AMPDiscriminatorTrainer(self.discriminator, config.amp)
+        self.obs_norm = RunningNormalizer(self.obs_size)
+        self.amp_norm = RunningNormalizer(self.amp_obs_size)
+        self.step = 0
+        self.env_steps = 0
+        self.policy_version = 0
+        self._norm_by_version: dict[int, tuple[dict, dict]] = {}
+        self.last_combination: dict[str, Any] = {}
+
+        balancer_name = f"phased-amp-balancer-{os.getpid()}-{id(self)}"
+        metrics_port = None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1)
+        self.balancer = start_balancer(config.balancer, name=balancer_name, namespace=self.namespace,
+                                       metrics_port=metrics_port,
+                                       state=resume_state["balancer"] if resume_state else None)
+        self.actors = [
+            RolloutActor.options(name=f"{balancer_name}-actor-{i}", namespace=self.namespace).remote(
+                actor_id=f"actor-{i}", env_config=config.env.to_dict(), num_envs=rc.envs_per_actor,
+                horizon=rc.horizon, seed=rc.seed * 1000 + i, policy_hidden=net.policy_hidden,
+                disc_hidden=net.disc_hidden, activation=net.activation, init_log_std=net.init_log_std,
+                style_form=config.amp.form, balancer_name=balancer_name, balancer_namespace=self.namespace)
+            for i in range(rc.actors)]
+        if resume_state is not None:
+            self._restore(resume_state)
+
+        self.metrics = RunMetrics(self.run_dir / "metrics.jsonl", metrics_port=rc.metrics_port)
+        endpoints = {"learner_metrics": self.metrics.address,
+                     "balancer_metrics": ray.get(self.balancer.metrics_address.remote())}
+        (self.run_dir / "endpoints.json").write_text(json.dumps(endpoints, indent=2) + "\n")
+        self.endpoints = endpoints
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _probe_sizes(self) -> tuple[int, int, int]:
+        from actors.env import HumanoidEnv
+
+        env = HumanoidEnv(self.config.env, library=self.library)
+        return env.observation_size, env.action_size, env.amp_obs_size
+
+    def _broadcast(self, weights) -> ray.ObjectRef:
+        obs_state, amp_state = self.obs_norm.state_dict(), self.amp_norm.state_dict()
+        self._norm_by_version[self.policy_version] = (obs_state, amp_state)
+        for v in [v for v in self._norm_by_version if v < self.policy_version - 2]:
+            del self._norm_by_version[v]
+        payload = {"policy_version": self.policy_version, "disc_version": self.policy_version,
+                   "weights_version": weights.version, "w_task": weights.task, "w_style": weights.style,
+                   "policy": state_to_arrays(self.actor_critic), "disc": state_to_arrays(self.discriminator),
+                   "obs_norm": pack_normalizer(obs_state), "amp_norm": pack_normalizer(amp_state)}
+        return ray.put(self.codec.encode("broadcast", payload))
+
+    def _submit(self, broadcast_ref) -> list:
+        return [actor.sample.remote(broadcast_ref) for actor in self.actors]
+
+    def _collect(self, pending: list) -> list[dict]:
+        results = ray.get(pending)
+        ray.get([ack for _, ack in results if ack is not None])  # reports applied before the next step
+        return [self.codec.decode(data, expect="trajectory") for data, _ in results]
+
+    # ------------------------------------------------------------------ one learner step
+    def _learn(self, batches: list[dict], weights) -> dict[str, float]:
+        cfg = self.config
+        cat = lambda key: np.concatenate([b[key] for b in batches], axis=1)  # noqa: E731  (T, N_total, ...)
+        task, style = cat("task_rewards"), cat("style_rewards")
+        total = weights.task * task + weights.style * style
+        self.last_combination = {"step": self.step, "w_task": weights.task, "w_style": weights.style,
+                                 "weights_version": weights.version, "task": task, "style": style,
+                                 "total": total}
+        batch_version = batches[0]["policy_version"]
+        obs_state, amp_state = self._norm_by_version[batch_version]
+        obs_norm, amp_norm = RunningNormalizer(self.obs_size), RunningNormalizer(self.amp_obs_size)
+        obs_norm.load_state_dict(obs_state)
+        amp_norm.load_state_dict(amp_state)
+
+        obs = cat("obs")
+        storage = RolloutStorage.from_arrays(
+            obs=obs_norm.normalize(obs), actions=cat("actions"), log_probs=cat("log_probs"), values=cat("values"),
+            rewards=total, terminated=cat("terminated"), truncated=cat("truncated"),
+            final_values=cat("final_values"), last_values=np.concatenate([b["last_values"] for b in batches]))
+        storage.compute_returns(cfg.ppo.gamma, cfg.ppo.lam)
+        ppo_stats = self.ppo.update(storage, self.generator)
+
+        amp_obs = cat("amp_obs").reshape(-1, self.amp_obs_size)
+        demos = self.library.sample_amp_demos(self.rng, len(amp_obs))
+        disc_stats = self.amp.update(amp_norm.normalize(amp_obs), amp_norm.normalize(demos), self.generator)
+
+        self.obs_norm.update(obs.reshape(-1, self.obs_size))
+        self.amp_norm.update(np.concatenate([amp_obs, demos]))
+        self.policy_version += 1
+
+        eps = {k: sum(b["episodes"][k] for b in batches) for k in batches[0]["episodes"]}
+        n_eps = max(eps["episodes"], 1.0)
+        return {
+            "task_reward_mean": float(task.mean()), "style_reward_mean": float(style.mean()),
+            "total_reward_mean": float(total.mean()),
+            "disc_loss": disc_stats["disc_loss"], "disc_agent_acc": disc_stats["disc_agent_acc"],
+            "disc_demo_acc": disc_stats["disc_demo_acc"], "grad_penalty": disc_stats["grad_penalty"],
+            "policy_loss": ppo_stats["policy_loss"], "value_loss": ppo_stats["value_loss"],
+            "approx_kl": ppo_stats["approx_kl"], "clip_fraction": ppo_stats["clip_fraction"],
+            "action_std": ppo_stats["std"], "explained_variance": ppo_stats["explained_variance"],
+            "episodes": eps["episodes"],
+            "episode_length_mean": eps["length_sum"] / n_eps if eps["episodes"] else float("nan"),
+            "fall_rate": eps["falls"] / n_eps if eps["episodes"] else float("nan"),
+            "targets_reached": eps["targets_reached_steps"],
+            "policy_lag": float(self.policy_version - 1 - batch_version),
+        }
+
+    def train(self, until: int | None = None) -> dict[str, Any]:
+        """Run learner steps up to ``until`` (default: the configured iterations); returns the summary."""
+        cfg = self.config
+        until = cfg.run.iterations if until is None else min(until, cfg.run.iterations)
+        pending = None
+        start_time = time.perf_counter()
+        last = None
+        while self.step < until:
+            t0 = time.perf_counter()
+            weights = decode_weights(ray.get(self.balancer.step.remote(self.step)))
+            if pending is None:
+                pending = self._submit(self._broadcast(weights))
+            batches = self._collect(pending)
+            pending = None
+            if cfg.run.overlap and self.step + 1 < until:
+                # Actors sample the next batch with the pre-update policy while we learn from this one.
+                pending = self._submit(self._broadcast(weights))
+            stats = self._learn(batches, weights)
+            n = sum(b["task_rewards"].size for b in batches)
+            self.env_steps += n
+            bal = ray.get(self.balancer.stats.remote())
+            dt = time.perf_counter() - t0
+            record = {"step": self.step, "env_steps": self.env_steps, "w_task": weights.task,
+                      "w_style": weights.style, "weights_version": weights.version, "phase": weights.phase,
+                      "ma_task": bal["ma_task"], "ma_style": bal["ma_style"],
+                      "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
+                      "iteration_seconds": dt,
+                      "sample_seconds": max(b["sample_seconds"] for b in batches), **stats}
+            self.metrics.log(record)
+            last = record
+            self.step += 1
+            if not self.quiet and (self.step % cfg.run.status_every == 0 or self.step == until):
+                print(_status_line(record, cfg.run.iterations), flush=True)
+            if self.step % cfg.run.checkpoint_every == 0 or self.step == until:
+                if pending is not None:  # a checkpoint holds a quiescent system
+                    self._drain(pending)
+                    pending = None
+                self.save()
+        summary = {"steps": self.step, "env_steps": self.env_steps,
+                   "wall_seconds": time.perf_counter() - start_time, "final": last,
+                   "endpoints": self.endpoints}
+        if self.step >= cfg.run.iterations:
+            (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+        return summary
+
+    def _drain(self, pending):
+        """Discard an in-flight overlap batch (the next step samples afresh)."""
+        ray.get(pending)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self) -> Path:
+        actor_states = ray.get([a.get_state.remote() for a in self.actors])
+        state = {
+            "step": self.step, "env_steps": self.env_steps, "policy_version": self.policy_version,
+            "ppo": self.ppo.state_dict(), "amp": _to_torch_tree(self.amp.state_dict()),
+            "obs_norm": _to_torch_tree(self.obs_norm.state_dict()),
+            "amp_norm": _to_torch_tree(self.amp_norm.state_dict()),
+            "balancer": ray.get(self.balancer.state_dict.remote()),
+            "actors": _to_torch_tree(actor_states),
+            "rng": {"numpy": self.rng.bit_generator.state, "torch": self.generator.get_state()},
+            "config": self.config.to_dict(),
+        }
+        return save_checkpoint(self.run_dir, state)
+
+    def _restore(self, state: dict) -> None:
+        try:
+            self.ppo.load_state_dict(state["ppo"])
+            self.amp.load_state_dict(_to_numpy_tree(state["amp"]))
+            self.obs_norm.load_state_dict(_to_numpy_tree(state["obs_norm"]))
+            self.amp_norm.load_state_dict(_to_numpy_tree(state["amp_norm"]))
+            self.rng.bit_generator.state = state["rng"]["numpy"]
+            self.generator.set_state(state["rng"]["torch"])
+            actor_states = _to_numpy_tree(state["actors"])
+        except (KeyError, ValueError, RuntimeError, TypeError) as exc:
+            raise CheckpointError(f"{self.run_dir}: checkpoint does not fit this run: {exc}") from exc
+        if len(actor_states) != len(self.actors):
+            raise CheckpointError(f"{self.run_dir}: checkpoint has {len(actor_states)} actors, run has "
+                                  f"{len(self.actors)}")
+        ray.get([a.set_state.remote(s) for a, s in zip(self.actors, actor_states)])
+        self.step, self.env_steps = int(state["step"]), int(state["env_steps"])
+        self.policy_version = int(state["policy_version"])
+
+    def close(self) -> None:
+        self.metrics.close()
+        for actor in self.actors:
+            ray.kill(actor)
+        ray.kill(self.balancer)
+        if self._owns_ray:
+            ray.shutdown()
+
+
+# Run settings that may differ between a run and its resumption (where and how it is watched).
+_RESUMABLE_RUN_FIELDS = ("address", "metrics_port", "status_every", "out")
+
+
+def _check_same_run(saved: TrainConfig, current: TrainConfig, run_dir: Path) -> None:
+    a, b = saved.to_dict(), current.to_dict()
+    for d in (a, b):
+        for key in _RESUMABLE_RUN_FIELDS:
+            d["run"].pop(key, None)
+    if a != b:
+        diff = sorted(f"{section}.{k}" for section in a for k in a[section] if isinstance(a[section], dict)
+                      and a[section].get(k) != b.get(section, {}).get(k))
+        raise CheckpointError(f"{run_dir}: --resume with a configuration that differs from the checkpoint's "
+                              f"in {diff or 'its sections'}")
+
+
+def _status_line(r: dict, total: int) -> str:
+    return (f"step {r['step'] + 1:>5}/{total}  env steps {r['env_steps']:>9,}  {r['env_steps_per_s']:>6.0f}/s  "
+            f"task {r['task_reward_mean']:.3f}  style {r['style_reward_mean']:.3f}  "
+            f"w {r['w_task']:.3f}/{r['w_style']:.3f} (v{r['weights_version']}, {r['phase']})  "
+            f"ep len {r['episode_length_mean']:.0f}  disc acc {r['disc_agent_acc']:.2f}/{r['disc_demo_acc']:.2f}")

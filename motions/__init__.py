@@ -1,0 +1,26 @@
+"""Reference motions for AMP: the humanoid model, DeepMimic clips converted to MuJoCo, the AMP observation
+and the motion library the trainer samples reference states and demonstrations from.
+
+Modules: model.py (the MJCF), rotations.py (quaternion maths), clip.py (clip files -> MotionClip),
+amp_obs.py (the one AMP feature definition), library.py (MotionLibrary), benchmark.py (throughput).
+This package imports no other package of the project.
+"""
+from .amp_obs import KEY_BODIES, AmpObservation, compute_amp_features
+from .clip import CLIP_NAMES, MotionClip, load_clip
+from .errors import MotionError
+from .library import MotionLibrary
+from .model import MODEL_PATH, load_model, lowest_geom_height
+
+__all__ = [
+    "MODEL_PATH",
+    "CLIP_NAMES",
+    "KEY_BODIES",
+    "MotionError",
+    "MotionClip",
+    "MotionLibrary",
+    "AmpObservation",
+    "compute_amp_features",
+    "load_clip",
+    "load_model",
+    "lowest_geom_height",
+]

@@ -1,0 +1,152 @@
+"""The AMP observation: the one definition of the discriminator's input, from a MuJoCo state.
+
+Both sides of the discriminator call this module: the motion library (demonstrations, from clip states)
+and the environment (policy samples, from the simulation's MjData). Features are read from MjData after
+kinematics (``mj_kinematics`` or ``mj_forward``), so a clip state and a simulated state with the same
+qpos/qvel give the same features.
+
+Per frame (84 numbers for the shipped humanoid), in this order:
+
+==================  ====  ======================================================================
+root_height            1  root (pelvis) origin z, metres
+root_rotation          6  root x and z axes after removing the heading (tangent-normal form)
+root_linear_velocity   3  root origin velocity (free-joint qvel[0:3], world) in the heading frame
+root_angular_velocity  3  root angular velocity (free-joint qvel[3:6], body frame) in the heading frame
+joint_positions       28  hinge qpos (qpos[7:])
+joint_velocities      28  hinge qvel (qvel[6:])
+key_body_positions    15  KEY_BODIES origins (data.xpos) minus the root origin, in the heading frame
+==================  ====  ======================================================================
+
+The heading frame is the world frame turned about +z by the heading: the yaw of the root's x axis
+projected on the floor. The features are invariant to heading and horizontal position. A stacked
+observation is ``num_frames`` frames, oldest first, concatenated.
+"""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from .model import ROOT_BODY, body_id
+
+#: Bodies whose positions (relative to the root) enter the AMP observation, in this order.
+KEY_BODIES = ("right_hand", "left_hand", "right_foot", "left_foot", "head")
+
+
+def _heading_cos_sin(rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of the heading of root rotation matrices (N, 3, 3); heading 0 if x points up/down."""
+    hx, hy = rot[:, 0, 0], rot[:, 1, 0]
+    norm = np.hypot(hx, hy)
+    degenerate = norm < 1e-9
+    safe = np.where(degenerate, 1.0, norm)
+    return np.where(degenerate, 1.0, hx / safe), np.where(degenerate, 0.0, hy / safe)
+
+
+def _to_heading(c: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Express world vectors v (N, ..., 3) in the heading frame (rotate by -heading about z)."""
+    shape = (-1,) + (1,) * (v.ndim - 2)
+    c, s = c.reshape(shape), s.reshape(shape)
+    x, y = v[..., 0], v[..., 1]
+    return np.stack([c * x + s * y, -s * x + c * y, v[..., 2]], axis=-1)
+
+
+def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: np.ndarray,
+                             qvel: np.ndarray, key_pos: np.ndarray) -> np.ndarray:
+    """Frame features (N, F) from kinematic quantities of N states.
+
+    root_pos (N, 3) and root_rot (N, 3, 3): the root body's data.xpos / data.xmat; qpos (N, nq) and
+    qvel (N, nv) with the free joint first; key_pos (N, K, 3): data.xpos of the key bodies.
+    """
+    n = root_pos.shape[0]
+    c, s = _heading_cos_sin(root_rot)
+    tangent = _to_heading(c, s, root_rot[:, :, 0])
+    normal = _to_heading(c, s, root_rot[:, :, 2])
+    lin_vel = _to_heading(c, s, qvel[:, 0:3])
+    # Elementwise products rather than einsum/matmul, so one state and a batch give bit-identical results.
+    w_local = qvel[:, 3:6]
+    w_world = (root_rot[:, :, 0] * w_local[:, 0:1] + root_rot[:, :, 1] * w_local[:, 1:2]
+               + root_rot[:, :, 2] * w_local[:, 2:3])
+    ang_vel = _to_heading(c, s, w_world)
+    key_rel = _to_heading(c, s, key_pos - root_pos[:, None, :]).reshape(n, -1)
+    return np.concatenate([root_pos[:, 2:3], tangent, normal, lin_vel, ang_vel,
+                           qpos[:, 7:], qvel[:, 6:], key_rel], axis=1)
+
+
+class AmpObservation:
+    """AMP features of one model: per-frame features from MjData and stacking of ``num_frames`` frames."""
+
+    def __init__(self, model: mujoco.MjModel, num_frames: int = 2):
+        if int(num_frames) < 1:
+            raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+        if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or model.jnt_qposadr[0] != 0:
+            raise ValueError("the AMP observation needs a model whose first joint is the free root joint")
+        self.model = model
+        self.num_frames = int(num_frames)
+        self.root_id = body_id(model, ROOT_BODY)
+        self.key_ids = np.array([body_id(model, name) for name in KEY_BODIES])
+        sizes = {
+            "root_height": 1,
+            "root_rotation": 6,
+            "root_linear_velocity": 3,
+            "root_angular_velocity": 3,
+            "joint_positions": model.nq - 7,
+            "joint_velocities": model.nv - 6,
+            "key_body_positions": 3 * len(KEY_BODIES),
+        }
+        self.layout: dict[str, slice] = {}
+        start = 0
+        for name, width in sizes.items():
+            self.layout[name] = slice(start, start + width)
+            start += width
+        self.frame_size = start
+        self.size = self.frame_size * self.num_frames
+
+    def frame_features(self, data: mujoco.MjData) -> np.ndarray:
+        """Features (frame_size,) float64 of ``data``, on which mj_kinematics or mj_forward has run."""
+        return features_from_kinematics(
+            data.xpos[self.root_id][None].copy(), data.xmat[self.root_id].reshape(1, 3, 3),
+            data.qpos[None], data.qvel[None], data.xpos[self.key_ids][None])[0]
+
+    def features_batch(self, qpos: np.ndarray, qvel: np.ndarray,
+                       data: mujoco.MjData | None = None) -> np.ndarray:
+        """Features (N, frame_size) float64 of N states, running mj_kinematics on one MjData per state.
+
+        ``data`` (optional scratch MjData of this model) is overwritten.
+        """
+        qpos = np.asarray(qpos, dtype=np.float64).reshape(-1, self.model.nq)
+        qvel = np.asarray(qvel, dtype=np.float64).reshape(-1, self.model.nv)
+        if qpos.shape[0] != qvel.shape[0]:
+            raise ValueError(f"qpos and qvel hold {qpos.shape[0]} and {qvel.shape[0]} states")
+        data = mujoco.MjData(self.model) if data is None else data
+        n = qpos.shape[0]
+        root_pos = np.empty((n, 3))
+        root_rot = np.empty((n, 3, 3))
+        key_pos = np.empty((n, len(self.key_ids), 3))
+        for i in range(n):
+            data.qpos[:] = qpos[i]
+            data.qvel[:] = qvel[i]
+            mujoco.mj_kinematics(self.model, data)
+            root_pos[i] = data.xpos[self.root_id]
+            root_rot[i] = data.xmat[self.root_id].reshape(3, 3)
+            key_pos[i] = data.xpos[self.key_ids]
+        return features_from_kinematics(root_pos, root_rot, qpos, qvel, key_pos)
+
+    def stack(self, frames: np.ndarray) -> np.ndarray:
+        """Concatenate frames (..., num_frames, frame_size), oldest first, into (..., size)."""
+        frames = np.asarray(frames)
+        if frames.shape[-2:] != (self.num_frames, self.frame_size):
+            raise ValueError(f"expected (..., {self.num_frames}, {self.frame_size}) frames, got {frames.shape}")
+        return frames.reshape(frames.shape[:-2] + (self.size,))
+
+    def new_history(self, frame: np.ndarray) -> np.ndarray:
+        """A history (num_frames, frame_size) filled with ``frame`` (e.g. at an episode's reset)."""
+        return np.repeat(np.asarray(frame, dtype=np.float64)[None], self.num_frames, axis=0)
+
+    def push(self, history: np.ndarray, frame: np.ndarray) -> np.ndarray:
+        """New history: drop the oldest frame of ``history`` (num_frames, frame_size), append ``frame``."""
+        return np.concatenate([history[1:], np.asarray(frame, dtype=history.dtype)[None]], axis=0)
+
+
+def compute_amp_features(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray,
+                         data: mujoco.MjData | None = None) -> np.ndarray:
+    """Frame features (N, F) of N states (qpos N x nq, qvel N x nv) of ``model``; see AmpObservation."""
+    return AmpObservation(model, num_frames=1).features_batch(qpos, qvel, data)
