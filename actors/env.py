@@ -12,7 +12,8 @@ Two layers:
 * :class:`HumanoidEnv` -- one env with a Gymnasium-style API (``reset(seed, options)`` and
   ``step(action) -> (obs, reward, terminated, truncated, info)``), without depending on gymnasium.
 
-Observation (float32, ``observation_size`` = 84 + 2 for the shipped humanoid), see OBS layout below:
+Observation (float32, ``observation_size`` = 84 + 2 for the shipped humanoid; ``observation_layout``
+names the slices):
     [0:84]   the AMP single-frame features of motions.amp_obs (root height, heading-free root rotation
              as tangent/normal, root linear and angular velocity in the heading frame, 28 joint
              positions, 28 joint velocities, 5 key-body positions relative to the root, heading frame)
@@ -22,6 +23,15 @@ oldest first (the motion library's demonstrations use the same order and spacing
 Action (``action_size`` = 28, in qpos order of the hinge joints, see ``joint_names``): normalised PD
 targets, ``target = mid + action_scale * half_range * clip(a, -1, 1)`` per joint; each joint's MuJoCo
 position actuator is found by ``actuator_trnid`` (never by index order).
+
+Resets: a share ``default_pose_share`` of episodes starts from the default standing pose (random heading,
+feet on the floor, AMP history = the current frame repeated); the others from a reference-clip frame at
+a random time (clip by library weight, time uniform on a ``rsi_grid_hz`` grid), lifted so no geom is
+under the floor, with the AMP history taken from the clip at t - k * dt (same lift). The start states
+are precomputed (:class:`StartStates`), so a reset costs a few copies and one ``mj_step1``. The first
+target is sampled at a uniform distance in ``target_distance`` and direction in ``target_angle``
+(relative to the heading) from the root; a reached target (< ``target_reached_radius``) is counted and
+replaced the same way. ``v*`` of the task reward is the episode's clip speed.
 
 Physics step ordering: the engine calls ``mj_step2`` then ``mj_step1`` per substep (equivalent to
 ``mj_step``, same cost), so after a control step the kinematics and contacts in MjData belong to the
@@ -35,6 +45,7 @@ the floor, so an early contact is a real fall, e.g. a reset lying down). Time li
 """
 from __future__ import annotations
 
+import bisect
 import copy
 import math
 import time
@@ -49,9 +60,8 @@ from motions.amp_obs import AmpObservation, features_from_kinematics
 from . import task
 from .env_config import EnvConfig
 
-#: |qvel| or |qpos| beyond these is treated as a numerical explosion (terminated, counted unstable).
+#: |qvel| beyond this is treated as a numerical explosion (terminated, counted unstable).
 MAX_ABS_QVEL = 1e3
-MAX_ABS_QPOS = 1e4
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -109,7 +119,7 @@ class ActionMap:
 
     def targets(self, actions: np.ndarray) -> np.ndarray:
         """PD targets (..., 28) in radians for normalised actions (..., 28) (clipped to [-1, 1])."""
-        return self.mid + self._gain * np.clip(actions, -1.0, 1.0)
+        return self.mid + self._gain * np.minimum(np.maximum(actions, -1.0), 1.0)  # np.clip is slower
 
     def actions_for_targets(self, targets: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`targets` (clipped to [-1, 1]): the action that asks for joint angles ``targets``."""
@@ -254,7 +264,7 @@ class HumanoidBatch:
     """N humanoid envs on one prepared MjModel (one MjData each); every step advances all of them.
 
     No auto-reset: the caller resets finished envs with :meth:`reset_envs`. State arrays (``obs``,
-    ``amp_obs``, ...) are preallocated and overwritten in place; copy what must outlive the next call.
+    ``history``, ...) are preallocated and overwritten in place; copy what must outlive the next call.
     Each env draws from its own np.random.Generator (``rngs``, spawned from ``seed``).
     """
 
@@ -284,14 +294,26 @@ class HumanoidBatch:
         self.starts = StartStates(m, self.library, self.amp, config.control_dt, config.reset_lift_margin,
                                   config.rsi_grid_hz)
         self._fall_geom = _fall_geom_mask(m)
-        self._clip_speed = np.array([self.library.target_speed(c) for c in range(self.library.num_clips)])
+        # bad_pair[g1][g2]: a contact between g1 and g2 is a fall (floor with any non-foot body geom).
+        floor = np.flatnonzero(m.geom_bodyid == 0)
+        table = np.zeros((m.ngeom, m.ngeom), dtype=bool)
+        table[np.ix_(floor, np.flatnonzero(self._fall_geom))] = True
+        self._bad_pair = (table | table.T).tolist()  # nested lists: faster than numpy for ~4 contacts
+        self._clip_speed = [float(self.library.target_speed(c)) for c in range(self.library.num_clips)]
+        self._cum_weights = np.cumsum(self.library.weights).tolist()
 
         self.frame_size = self.amp.frame_size
         self.observation_size = self.frame_size + task.TASK_OBS_SIZE
+        #: Named slices of the observation: the AMP frame's parts (motions' layout) and the target.
+        self.observation_layout = dict(self.amp.layout, target=slice(self.frame_size, self.observation_size))
         self.action_size = self.actions.size
         self.amp_obs_size = self.amp.size
 
         self.datas = [mujoco.MjData(m) for _ in range(n)]
+        self._ctrl = np.zeros((n, m.nu))
+        # Cached views (MjData arrays never move) of what the physics loop reads and writes: saves the
+        # attribute lookups, 16 times per step.
+        self._io = [(d, d.ctrl, d.qpos, d.qvel, d.xpos, d.xmat, self._ctrl[i]) for i, d in enumerate(self.datas)]
         self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
         # Per-env state, preallocated (rows = envs).
@@ -302,10 +324,8 @@ class HumanoidBatch:
         self.contact_fall = np.zeros(n, dtype=bool)
         self.history = np.zeros((n, self.amp.num_frames, self.frame_size))  # AMP frames, oldest first
         self.obs = np.zeros((n, self.observation_size), dtype=np.float32)
-        self.amp_obs = np.zeros((n, self.amp_obs_size), dtype=np.float32)
         self.targets = np.zeros((n, 2))
         self.v_star = np.zeros(n)
-        self.heading = np.zeros(n)
         self.prev_root_xy = np.zeros((n, 2))
         self.episode_steps = np.zeros(n, dtype=np.int64)
         self.episode_return = np.zeros(n)
@@ -313,7 +333,7 @@ class HumanoidBatch:
         self.clip_ids = np.zeros(n, dtype=np.int64)
         self.clip_times = np.zeros(n)
         self.from_default_pose = np.zeros(n, dtype=bool)
-        self.physics_seconds = 0.0  # wall time inside mj_step1/2 during step() (overhead benchmark)
+        self.physics_seconds = 0.0  # wall time of step()'s physics loop (mj_step2/1 + state copies)
 
     # ------------------------------------------------------------------ resets
     def reseed(self, index: int, seed: int | None) -> None:
@@ -325,62 +345,89 @@ class HumanoidBatch:
         ``options`` (tests and evaluation; applies to every listed env): ``"default_pose": bool`` forces
         the start kind; ``"clip_id"`` and/or ``"time"`` fix the reference frame (an exact, not gridded,
         time); ``"qpos"`` (+ ``"qvel"``) start from an explicit state (not lifted, frame repeated as
-        history); ``"target_xy"`` fixes the first target.
+        history); ``"target_xy"`` fixes the first target. Each reset draws 6 uniforms from the env's
+        generator whatever the options, so the streams stay aligned.
         """
-        options = options or {}
-        idx = np.atleast_1d(np.asarray(indices, dtype=np.int64))
-        st, cfg, m = self.starts, self.config, self.model
-        u = np.empty((idx.size, 6))  # clip, time, default?, yaw, target distance, target angle
-        for row, i in enumerate(idx):
-            u[row] = self.rngs[i].random(6)
-        default = u[:, 2] < cfg.default_pose_share
-        if "default_pose" in options:
-            default[:] = bool(options["default_pose"])
-        entry = np.where(default, st.default_entry, st.choose(u[:, 0], u[:, 1]))
-        yaw = np.where(default, np.pi * (2.0 * u[:, 3] - 1.0), 0.0)
-        qpos, qvel, history = st.qpos[entry], st.qvel[entry], st.history[entry]
-        clip_ids, times = st.clip_id[entry], st.time[entry]
+        target_xy = None if not options else options.get("target_xy")
+        for i in np.atleast_1d(np.asarray(indices, dtype=np.int64)).tolist():
+            u = self.rngs[i].random(6)  # clip, time, default?, yaw, target distance, target angle
+            start = self._start_from_options(u, options) if options else self._start_from_uniforms(u)
+            self._start(i, *start)
+            self._first_observation(i, u[4], u[5], target_xy)
+
+    def _start_from_uniforms(self, u: np.ndarray):
+        """(qpos, qvel, history, clip_id, time, default?, yaw) of a random start (scalar code: fast)."""
+        st = self.starts
+        clip = min(bisect.bisect_right(self._cum_weights, u[0]), self.library.num_clips - 1)
+        if u[2] < self.config.default_pose_share:
+            e = st.default_entry
+            return st.qpos[e], st.qvel[e], st.history[e], clip, 0.0, True, np.pi * (2.0 * u[3] - 1.0)
+        count = int(st.clip_count[clip])
+        e = int(st.clip_start[clip]) + min(int(u[1] * count), count - 1)
+        return st.qpos[e], st.qvel[e], st.history[e], clip, float(st.time[e]), False, 0.0
+
+    def _start_from_options(self, u: np.ndarray, options: dict[str, Any]):
+        """As _start_from_uniforms, with the overrides of reset_envs' ``options`` (slow, exact)."""
+        st, m = self.starts, self.model
         if "qpos" in options:
-            qpos, qvel, history = st.explicit(options["qpos"], options.get("qvel", np.zeros(m.nv)))
-            default[:], yaw[:], clip_ids, times = False, 0.0, np.where(clip_ids < 0, 0, clip_ids), times
-        elif not default.all() and ("clip_id" in options or "time" in options):
-            clip_id = int(options.get("clip_id", clip_ids[0] if clip_ids[0] >= 0 else 0))
-            t = float(options.get("time", times[0]))
-            qpos, qvel, history = st.reference(clip_id, [t])
-            clip_ids, times = np.array([clip_id]), np.array([t])
-        shape = (idx.size,)
-        qpos, qvel = np.broadcast_to(qpos, shape + qpos.shape[1:]), np.broadcast_to(qvel, shape + qvel.shape[1:])
-        self.history[idx] = np.broadcast_to(history, shape + history.shape[1:])
-        self.clip_ids[idx] = np.where(clip_ids < 0, np.minimum(np.searchsorted(st.cum_weights, u[:, 0], "right"),
-                                                               self.library.num_clips - 1), clip_ids)
-        self.clip_times[idx] = times
-        self.from_default_pose[idx] = default
-        for row, i in enumerate(idx):
-            d = self.datas[i]
-            mujoco.mj_resetData(m, d)
-            d.qpos[:] = qpos[row]
-            d.qvel[:] = qvel[row]
-            if default[row]:  # the default entry faces +x: turn it (features are heading-invariant)
-                d.qpos[3] = np.cos(0.5 * yaw[row])
-                d.qpos[6] = np.sin(0.5 * yaw[row])
-            mujoco.mj_step1(m, d)  # kinematics, contacts etc. of the start state (see module docstring)
-            self._gather(i)
-        heading = self._headings(idx)
-        root_xy = self.qpos[idx, 0:2]
-        if "target_xy" in options:
-            self.targets[idx] = options["target_xy"]
+            q, v, h = st.explicit(options["qpos"], options.get("qvel", np.zeros(m.nv)))
+            return q[0], v[0], h[0], 0, 0.0, False, 0.0
+        start = self._start_from_uniforms(u)
+        default = bool(options.get("default_pose", start[5]))
+        if default:
+            e = st.default_entry
+            return st.qpos[e], st.qvel[e], st.history[e], start[3], 0.0, True, np.pi * (2.0 * u[3] - 1.0)
+        if "clip_id" in options or "time" in options or start[5]:
+            clip = int(options.get("clip_id", start[3]))
+            t = float(options.get("time", u[1] * self.library.clips[clip].duration))
+            q, v, h = st.reference(clip, [t])
+            return q[0], v[0], h[0], clip, t, False, 0.0
+        return start
+
+    def _start(self, i: int, qpos, qvel, history, clip_id: int, t: float, default: bool, yaw: float) -> None:
+        """Put env i into a start state (default entry turned by ``yaw``) and gather it."""
+        d = self.datas[i]
+        # What mj_resetData would reset that affects the dynamics (it also clears ~100 kB of other
+        # buffers, which costs 5-30 us per reset): clock, state, activations, solver warm start.
+        d.time = 0.0
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.qacc_warmstart[:] = 0.0
+        if self.model.na:
+            d.act[:] = 0.0
+        if default:  # the default entry faces +x; turning it leaves its (heading-free) features unchanged
+            d.qpos[3] = math.cos(0.5 * yaw)
+            d.qpos[6] = math.sin(0.5 * yaw)
+        mujoco.mj_step1(self.model, d)  # kinematics, contacts etc. of the start state (module docstring)
+        self._gather(i)
+        self.history[i] = history
+        self.clip_ids[i] = clip_id
+        self.clip_times[i] = t
+        self.from_default_pose[i] = default
+        self.v_star[i] = self._clip_speed[clip_id]
+
+    def _first_observation(self, i: int, u_distance: float, u_angle: float, target_xy) -> None:
+        """Per-env rest of a reset: first target, counters, observations (row-wise, in plain floats where
+        it helps: resets come one or two at a time, where batched numpy would cost more than it saves)."""
+        cfg = self.config
+        rot = self.xmat[i, self.root_id]
+        heading = math.atan2(rot[3], rot[0]) if math.hypot(rot[3], rot[0]) >= 1e-9 else 0.0  # as the features
+        x, y = float(self.qpos[i, 0]), float(self.qpos[i, 1])
+        if target_xy is None:
+            tx, ty = task.place_target_scalar(x, y, heading, float(u_distance), float(u_angle),
+                                              cfg.target_distance, cfg.target_angle)
         else:
-            self.targets[idx] = task.place_target(root_xy, heading, u[:, 4], u[:, 5], cfg.target_distance,
-                                                  cfg.target_angle)
-        self.v_star[idx] = cfg.target_speed if cfg.target_speed is not None else self._clip_speed[self.clip_ids[idx]]
-        self.prev_root_xy[idx] = root_xy
-        self.episode_steps[idx] = 0
-        self.episode_return[idx] = 0.0
-        self.targets_reached[idx] = 0
-        self.heading[idx] = heading
-        self.obs[idx, :self.frame_size] = self.history[idx, -1]
-        self.obs[idx, self.frame_size:] = task.target_in_heading_frame(root_xy, heading, self.targets[idx])
-        self.amp_obs[idx] = self.history[idx].reshape(idx.size, self.amp_obs_size)
+            tx, ty = (float(v) for v in target_xy)
+        self.targets[i] = (tx, ty)
+        if cfg.target_speed is not None:
+            self.v_star[i] = cfg.target_speed
+        self.prev_root_xy[i] = (x, y)
+        self.episode_steps[i] = 0
+        self.episode_return[i] = 0.0
+        self.targets_reached[i] = 0
+        history = self.history[i]
+        self.obs[i, :self.frame_size] = history[-1]
+        self.obs[i, self.frame_size:] = task.heading_frame_scalar(tx - x, ty - y, heading)
 
     # --------------------------------------------------------------- stepping
     def step(self, actions: np.ndarray):
@@ -392,33 +439,36 @@ class HumanoidBatch:
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape != (self.num_envs, self.action_size):
             raise ValueError(f"actions must have shape {(self.num_envs, self.action_size)}, got {actions.shape}")
-        targets = self.actions.targets(actions)
-        m, substeps, step1, step2 = self.model, self.substeps, mujoco.mj_step1, mujoco.mj_step2
-        ids, identity = self.actions.actuator_ids, self.actions.identity
-        t0 = time.perf_counter()
-        for i, d in enumerate(self.datas):
-            if identity:
-                d.ctrl[:] = targets[i]
-            else:
-                d.ctrl[ids] = targets[i]
+        self._ctrl[:, self.actions.actuator_ids] = self.actions.targets(actions)
+        m, substeps, clock = self.model, self.substeps, time.perf_counter
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        qpos, qvel, xpos, xmat = self.qpos, self.qvel, self.xpos, self.xmat
+        bad_pair, fall_contact, restarted = self._bad_pair, [False] * self.num_envs, [False] * self.num_envs
+        min_time = self.control_dt - 0.5 * m.opt.timestep  # every step ends at least one control step in
+        t0 = clock()
+        for i, (d, ctrl, d_qpos, d_qvel, d_xpos, d_xmat, row_ctrl) in enumerate(self._io):
+            ctrl[:] = row_ctrl
             for _ in range(substeps):
                 step2(m, d)
                 step1(m, d)
-        self.physics_seconds += time.perf_counter() - t0
-        for i in range(self.num_envs):
-            self._gather(i)
+            qpos[i] = d_qpos  # gather while the env's data is still in cache
+            qvel[i] = d_qvel
+            xpos[i] = d_xpos
+            xmat[i] = d_xmat
+            if d.time < min_time:  # MuJoCo reset this MjData (bad state) during the step: its clock restarted
+                restarted[i] = True
+            fall_contact[i] = bool(d.ncon) and any(bad_pair[a][b] for a, b in d.contact.geom.tolist())
+        self.physics_seconds += clock() - t0
         self.episode_steps += 1
         cfg = self.config
 
-        root_xy = self.qpos[:, 0:2]
-        vel_xy = (root_xy - self.prev_root_xy) * cfg.control_hz
-        reward = task.task_reward(root_xy, vel_xy, self.targets, self.v_star)
-        self.episode_return += reward
-        self.prev_root_xy[:] = root_xy
-
-        unstable = ~np.isfinite(self.qvel).all(axis=1) | ~np.isfinite(self.qpos).all(axis=1)
-        unstable |= (np.abs(self.qvel).max(axis=1) > MAX_ABS_QVEL) | (np.abs(self.qpos).max(axis=1) > MAX_ABS_QPOS)
-        fell = self.qpos[:, 2] < cfg.fall_height
+        self.contact_fall[:] = fall_contact
+        # Unstable: MuJoCo silently reset the MjData (mj_checkPos/Vel/Acc found a bad state), or a
+        # velocity exploded / went NaN. Bounded velocities keep positions bounded over an episode.
+        unstable = np.array(restarted)
+        if not (qvel.max() <= MAX_ABS_QVEL and qvel.min() >= -MAX_ABS_QVEL):  # fast path; NaN fails it too
+            unstable |= ~(np.abs(qvel).max(axis=1) <= MAX_ABS_QVEL)
+        fell = qpos[:, 2] < cfg.fall_height
         if cfg.fall_on_contact:
             fell |= self.contact_fall
         if cfg.termination_grace_steps:
@@ -426,38 +476,43 @@ class HumanoidBatch:
         terminated = fell | unstable
         truncated = (self.episode_steps >= self.max_episode_steps) & ~terminated
 
-        heading = self._headings(slice(None))
-        self.heading[:] = heading
-        reached = task.target_reached(root_xy, self.targets, cfg.target_reached_radius)
+        history = self.history
+        if self.amp.num_frames > 1:
+            history[:, :-1] = history[:, 1:]
+        _, cos_h, sin_h = features_from_kinematics(xpos[:, self.root_id], xmat[:, self.root_id].reshape(-1, 3, 3),
+                                                   qpos, qvel, xpos[:, self.key_ids], out=history[:, -1],
+                                                   return_heading=True)
+
+        root_xy = qpos[:, 0:2]
+        vel_xy = (root_xy - self.prev_root_xy) * cfg.control_hz  # mean velocity over the control step
+        reward, dist = task.reward_and_distance(root_xy, vel_xy, self.targets, self.v_star)
+        self.episode_return += reward
+        self.prev_root_xy[:] = root_xy
+        reached = dist < cfg.target_reached_radius
         if reached.any():
             idx = np.flatnonzero(reached)
             self.targets_reached[idx] += 1
-            u = np.array([self.rngs[i].random(2) for i in idx])
-            self.targets[idx] = task.place_target(root_xy[idx], heading[idx], u[:, 0], u[:, 1],
+            u = np.array([self.rngs[i].random(2) for i in idx.tolist()])
+            self.targets[idx] = task.place_target(root_xy[idx], np.arctan2(sin_h[idx], cos_h[idx]), u[:, 0], u[:, 1],
                                                   cfg.target_distance, cfg.target_angle)
 
-        frames = features_from_kinematics(self.xpos[:, self.root_id], self.xmat[:, self.root_id].reshape(-1, 3, 3),
-                                          self.qpos, self.qvel, self.xpos[:, self.key_ids])
-        if self.amp.num_frames > 1:
-            self.history[:, :-1] = self.history[:, 1:]
-        self.history[:, -1] = frames
-        self.obs[:, :self.frame_size] = frames
-        self.obs[:, self.frame_size:] = task.target_in_heading_frame(root_xy, heading, self.targets)
-        self.amp_obs[:] = self.history.reshape(self.num_envs, self.amp_obs_size)
+        self.obs[:, :self.frame_size] = history[:, -1]
+        self.obs[:, self.frame_size:] = task.rotate_to_heading(self.targets - root_xy, cos_h, sin_h)
         return reward, terminated, truncated, reached, unstable
 
+    @property
+    def amp_obs(self) -> np.ndarray:
+        """AMP observations (N, amp_obs_size) float32 of the current histories (a new array)."""
+        return self.history.reshape(self.num_envs, self.amp_obs_size).astype(np.float32)
+
     def _gather(self, i: int) -> None:
-        """Copy env i's state, kinematics and fall-contact flag into the batch arrays."""
+        """Copy env i's state, kinematics and fall-contact flag into the batch arrays (used by resets)."""
         d = self.datas[i]
         self.qpos[i] = d.qpos
         self.qvel[i] = d.qvel
         self.xpos[i] = d.xpos
         self.xmat[i] = d.xmat
-        self.contact_fall[i] = d.ncon > 0 and bool(self._fall_geom[d.contact.geom].any())
-
-    def _headings(self, idx) -> np.ndarray:
-        rot = self.xmat[idx, self.root_id]
-        return np.arctan2(rot[:, 3], rot[:, 0])  # yaw of the root x axis: atan2(R[1,0], R[0,0])
+        self.contact_fall[i] = bool(d.ncon) and any(self._bad_pair[a][b] for a, b in d.contact.geom.tolist())
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -481,6 +536,7 @@ class HumanoidEnv:
         self.observation_size = self._batch.observation_size
         self.action_size = self._batch.action_size
         self.amp_obs_size = self._batch.amp_obs_size
+        self.observation_layout = self._batch.observation_layout
         self.joint_names = self._batch.actions.joint_names
         self._needs_reset = True
 
@@ -505,6 +561,9 @@ class HumanoidEnv:
         return self._batch.actions.actions_for_targets(joint_targets)
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode; ``seed`` re-seeds the env's generator. ``options`` (tests, evaluation):
+        ``default_pose`` (bool), ``clip_id`` / ``time`` (exact reference frame), ``qpos`` / ``qvel``
+        (explicit state), ``target_xy`` -- see HumanoidBatch.reset_envs."""
         if seed is not None:
             self._batch.reseed(0, seed)
         self._batch.reset_envs([0], options)
@@ -519,10 +578,13 @@ class HumanoidEnv:
                           unstable=bool(unstable[0]))
         return self._batch.obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
+    def close(self) -> None:
+        """Gymnasium convention; nothing to release."""
+
     def _info(self, reached: bool, fell: bool, unstable: bool) -> dict[str, Any]:
         b = self._batch
         return {
-            "amp_obs": b.amp_obs[0].copy(),
+            "amp_obs": b.amp_obs[0],
             "target_xy": b.targets[0].copy(),
             "target_reached": reached,
             "targets_reached": int(b.targets_reached[0]),

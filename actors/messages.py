@@ -66,3 +66,15 @@ def unpack_normalizer(arrays: dict[str, np.ndarray]) -> dict:
     if missing:
         raise KeyError(f"normaliser state lacks {sorted(missing)}")
     return {"mean": arrays["mean"], "var": arrays["var"], "count": float(arrays["count"])}
+
+
+def encode_broadcast(codec: Codec, *, policy, disc, obs_norm_state: dict, amp_norm_state: dict,
+                     policy_version: int, disc_version: int, weights_version: int, w_task: float,
+                     w_style: float) -> bytes:
+    """Encode one versioned broadcast from the live modules and normaliser states."""
+    from .networks import state_to_arrays
+
+    return codec.encode("broadcast", {
+        "policy_version": policy_version, "disc_version": disc_version, "weights_version": weights_version,
+        "w_task": w_task, "w_style": w_style, "policy": state_to_arrays(policy), "disc": state_to_arrays(disc),
+        "obs_norm": pack_normalizer(obs_norm_state), "amp_norm": pack_normalizer(amp_norm_state)})

@@ -88,6 +88,22 @@ class RolloutWorker:
         self.versions = versions
         return versions
 
+    def get_state(self) -> dict[str, Any]:
+        """The actor's whole sampling state (envs, RNGs, sequence number, current observations) for
+        checkpoints; with :meth:`set_state` a resumed run continues bit for bit."""
+        return {"env": self.env.get_state(), "obs": self.obs.copy(), "seq": self.seq,
+                "generator": self.generator.get_state().numpy()}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        obs = np.asarray(state["obs"], dtype=np.float32)
+        if obs.shape != self.obs.shape:
+            raise ValueError(f"actor state obs shape {obs.shape} != {self.obs.shape}")
+        self.env.set_state(state["env"])
+        self.obs = obs.copy()
+        self.seq = int(state["seq"])
+        self.generator.set_state(torch.from_numpy(np.asarray(state["generator"], dtype=np.uint8)))
+        self.versions = (-1, -1, -1)
+
     # ------------------------------------------------------------------ sampling
     def sample(self, broadcast: bytes) -> tuple[bytes, Any]:
         """Roll out ``horizon`` steps of every env; returns (encoded trajectory, balancer ack ref or None)."""

@@ -13,6 +13,8 @@ Reward:  r_task = 0.7 exp(-0.5 d^2) + 0.3 exp(-max(0, v* - u.v)^2)
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Size of the task observation: the target's (x, y) in the character's heading frame.
@@ -26,14 +28,26 @@ _EPS = 1e-9
 
 def task_reward(root_xy, root_vel_xy, target_xy, v_star) -> np.ndarray:
     """r_task for horizontal root position/velocity (..., 2), target (..., 2) and speed v* (...)."""
+    return reward_and_distance(root_xy, root_vel_xy, target_xy, v_star)[0]
+
+
+def reward_and_distance(root_xy, root_vel_xy, target_xy, v_star) -> tuple[np.ndarray, np.ndarray]:
+    """(r_task, d): the reward of task_reward and the horizontal distance d to the target."""
     root_xy = np.asarray(root_xy, dtype=float)
-    delta = np.asarray(target_xy, dtype=float) - root_xy
-    dist = np.sqrt(np.sum(delta * delta, axis=-1))
-    safe = np.where(dist > _EPS, dist, 1.0)
-    speed_towards = np.sum(delta * np.asarray(root_vel_xy, dtype=float), axis=-1) / safe
-    shortfall = np.maximum(0.0, np.asarray(v_star, dtype=float) - speed_towards)
-    vel_term = np.where(dist > _EPS, np.exp(-shortfall * shortfall), 1.0)
-    return POSITION_WEIGHT * np.exp(-POSITION_SCALE * dist * dist) + VELOCITY_WEIGHT * vel_term
+    target_xy = np.asarray(target_xy, dtype=float)
+    vel = np.asarray(root_vel_xy, dtype=float)
+    dx = target_xy[..., 0] - root_xy[..., 0]
+    dy = target_xy[..., 1] - root_xy[..., 1]
+    d2 = dx * dx + dy * dy
+    dist = np.sqrt(d2)
+    away = dist > _EPS
+    all_away = bool(np.all(away))
+    speed_towards = (dx * vel[..., 0] + dy * vel[..., 1]) / (dist if all_away else np.where(away, dist, 1.0))  # u.v
+    shortfall = np.maximum(v_star - speed_towards, 0.0)
+    vel_term = np.exp(-shortfall * shortfall)
+    if not all_away:
+        vel_term = np.where(away, vel_term, 1.0)
+    return POSITION_WEIGHT * np.exp(-POSITION_SCALE * d2) + VELOCITY_WEIGHT * vel_term, dist
 
 
 def horizontal_distance(root_xy, target_xy) -> np.ndarray:
@@ -51,9 +65,26 @@ def place_target(root_xy, heading, u_distance, u_angle,
     """Targets (..., 2) from uniforms u in [0, 1): distance and direction (relative to the heading)
     uniform in their ranges. The env draws the uniforms from each env's own generator."""
     dist = distance_range[0] + np.asarray(u_distance, dtype=float) * (distance_range[1] - distance_range[0])
-    angle = np.asarray(heading, dtype=float) + angle_range[0] + np.asarray(u_angle, dtype=float) * (
-        angle_range[1] - angle_range[0])
-    return np.asarray(root_xy, dtype=float) + dist[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    angle = heading + angle_range[0] + np.asarray(u_angle, dtype=float) * (angle_range[1] - angle_range[0])
+    root_xy = np.asarray(root_xy, dtype=float)
+    out = np.empty(np.broadcast_shapes(root_xy.shape[:-1], np.shape(dist), np.shape(angle)) + (2,))
+    out[..., 0] = root_xy[..., 0] + dist * np.cos(angle)
+    out[..., 1] = root_xy[..., 1] + dist * np.sin(angle)
+    return out
+
+
+def place_target_scalar(root_x: float, root_y: float, heading: float, u_distance: float, u_angle: float,
+                        distance_range: tuple[float, float], angle_range: tuple[float, float]) -> tuple[float, float]:
+    """place_target for one env in plain floats (numpy's per-call cost dominates at this size)."""
+    dist = distance_range[0] + u_distance * (distance_range[1] - distance_range[0])
+    angle = heading + angle_range[0] + u_angle * (angle_range[1] - angle_range[0])
+    return root_x + dist * math.cos(angle), root_y + dist * math.sin(angle)
+
+
+def heading_frame_scalar(dx: float, dy: float, heading: float) -> tuple[float, float]:
+    """rotate_to_heading for one vector in plain floats."""
+    c, s = math.cos(heading), math.sin(heading)
+    return c * dx + s * dy, c * dy - s * dx
 
 
 def sample_target(rng: np.random.Generator, root_xy, heading: float,
@@ -66,6 +97,13 @@ def sample_target(rng: np.random.Generator, root_xy, heading: float,
 def target_in_heading_frame(root_xy, heading, target_xy) -> np.ndarray:
     """The target relative to the root, rotated by -heading (x forward, y left), shape (..., 2)."""
     delta = np.asarray(target_xy, dtype=float) - np.asarray(root_xy, dtype=float)
-    c = np.cos(heading)
-    s = np.sin(heading)
-    return np.stack([c * delta[..., 0] + s * delta[..., 1], -s * delta[..., 0] + c * delta[..., 1]], axis=-1)
+    return rotate_to_heading(delta, np.cos(heading), np.sin(heading))
+
+
+def rotate_to_heading(delta_xy, cos_heading, sin_heading) -> np.ndarray:
+    """World horizontal vectors (..., 2) expressed in the heading frame given cos/sin of the heading."""
+    delta_xy = np.asarray(delta_xy, dtype=float)
+    out = np.empty(delta_xy.shape)
+    out[..., 0] = cos_heading * delta_xy[..., 0] + sin_heading * delta_xy[..., 1]
+    out[..., 1] = cos_heading * delta_xy[..., 1] - sin_heading * delta_xy[..., 0]
+    return out

@@ -45,6 +45,7 @@ class VecHumanoidEnv:
         self.observation_size = self.batch.observation_size
         self.action_size = self.batch.action_size
         self.amp_obs_size = self.batch.amp_obs_size
+        self.observation_layout = self.batch.observation_layout
         self.joint_names = self.batch.actions.joint_names
         self._totals = dict.fromkeys(
             ("steps", "episodes", "falls", "truncations", "unstable", "targets_reached", "episode_steps"), 0)
@@ -66,7 +67,7 @@ class VecHumanoidEnv:
                 b.rngs[i] = np.random.default_rng(s)
         b.reset_envs(np.arange(self.num_envs))
         self._needs_reset = False
-        return b.obs.copy(), {"amp_obs": b.amp_obs.copy()}
+        return b.obs.copy(), {"amp_obs": b.amp_obs}
 
     def step(self, actions: np.ndarray):
         if self._needs_reset:
@@ -75,26 +76,27 @@ class VecHumanoidEnv:
         reward, terminated, truncated, reached, unstable = b.step(actions)
         done = terminated | truncated
         final_obs = b.obs.copy()
-        amp_obs = b.amp_obs.copy()
-        n = self.num_envs
-        ep_len = np.zeros(n, dtype=np.int64)
-        ep_ret = np.zeros(n, dtype=np.float32)
-        ep_targets = np.zeros(n, dtype=np.int64)
+        amp_obs = b.amp_obs  # a new array
         fell = terminated & ~unstable
         t = self._totals
-        t["steps"] += n
-        t["targets_reached"] += int(reached.sum())
-        if done.any():
-            idx = np.flatnonzero(done)
-            ep_len[idx] = b.episode_steps[idx]
-            ep_ret[idx] = b.episode_return[idx]
-            ep_targets[idx] = b.targets_reached[idx]
+        t["steps"] += self.num_envs
+        t["targets_reached"] += int(np.count_nonzero(reached))
+        idx = np.flatnonzero(done)
+        if idx.size:
+            # Episode figures of the finished envs (0 elsewhere), read before their reset clears them.
+            ep_len = np.where(done, b.episode_steps, 0)
+            ep_ret = np.where(done, b.episode_return, 0.0).astype(np.float32)
+            ep_targets = np.where(done, b.targets_reached, 0)
             t["episodes"] += idx.size
-            t["falls"] += int(fell.sum())
-            t["truncations"] += int(truncated.sum())
-            t["unstable"] += int(unstable.sum())
+            t["falls"] += int(np.count_nonzero(fell))
+            t["truncations"] += int(np.count_nonzero(truncated))
+            t["unstable"] += int(np.count_nonzero(unstable))
             t["episode_steps"] += int(ep_len.sum())
             b.reset_envs(idx)
+        else:
+            ep_len = np.zeros(self.num_envs, dtype=np.int64)
+            ep_ret = np.zeros(self.num_envs, dtype=np.float32)
+            ep_targets = np.zeros(self.num_envs, dtype=np.int64)
         info = {
             "amp_obs": amp_obs,
             "final_obs": final_obs,
@@ -107,6 +109,47 @@ class VecHumanoidEnv:
             "episode_targets_reached": ep_targets,
         }
         return b.obs.copy(), reward.astype(np.float32), terminated, truncated, info
+
+    # Per-env arrays of the engine that, with each MjData's integration state and each env's RNG,
+    # make up the whole state of the vector env (what a checkpoint must hold for an exact resume).
+    _BATCH_ARRAYS = ("qpos", "qvel", "xpos", "xmat", "contact_fall", "history", "obs", "amp_obs", "targets",
+                     "v_star", "prev_root_xy", "episode_steps", "episode_return", "targets_reached", "clip_ids",
+                     "clip_times", "from_default_pose", "_ctrl")
+    _MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where this env is (numpy arrays and plain values)."""
+        b, m = self.batch, self.batch.model
+        size = mujoco.mj_stateSize(m, self._MJ_STATE)
+        physics = np.empty((self.num_envs, size))
+        for i, d in enumerate(b.datas):
+            mujoco.mj_getState(m, d, physics[i], self._MJ_STATE)
+        return {"physics": physics, "rngs": [r.bit_generator.state for r in b.rngs],
+                "arrays": {k: getattr(b, k).copy() for k in self._BATCH_ARRAYS},
+                "totals": dict(self._totals), "needs_reset": self._needs_reset}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Inverse of :meth:`get_state`; shapes are checked before anything is changed."""
+        b, m = self.batch, self.batch.model
+        physics = np.asarray(state["physics"], dtype=np.float64)
+        expected = (self.num_envs, mujoco.mj_stateSize(m, self._MJ_STATE))
+        if physics.shape != expected:
+            raise ValueError(f"env state has physics of shape {physics.shape}, this env needs {expected}")
+        arrays = state["arrays"]
+        for k in self._BATCH_ARRAYS:
+            if np.shape(arrays[k]) != getattr(b, k).shape:
+                raise ValueError(f"env state {k!r} has shape {np.shape(arrays[k])}, expected {getattr(b, k).shape}")
+        if len(state["rngs"]) != self.num_envs:
+            raise ValueError(f"env state has {len(state['rngs'])} RNG states for {self.num_envs} envs")
+        for k in self._BATCH_ARRAYS:
+            getattr(b, k)[...] = arrays[k]
+        for r, rs in zip(b.rngs, state["rngs"]):
+            r.bit_generator.state = rs
+        for i, d in enumerate(b.datas):
+            mujoco.mj_setState(m, d, physics[i], self._MJ_STATE)
+            mujoco.mj_step1(m, d)  # the engine keeps kinematics/contacts of the current state (env.py)
+        self._totals = {k: type(self._totals[k])(v) for k, v in state["totals"].items()}
+        self._needs_reset = bool(state["needs_reset"])
 
     def stats(self) -> dict[str, float]:
         """Running totals since construction: steps, episodes, falls, truncations, unstable,

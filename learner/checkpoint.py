@@ -40,12 +40,15 @@ def save_checkpoint(run_dir: Path, state: dict[str, Any], keep: int = 3) -> Path
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"step-{int(state['step']):07d}.pt"
     tmp = folder / f".{path.name}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    load_checkpoint(tmp)  # read it back before it may replace anything
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        load_checkpoint(tmp)  # read it back before it may replace anything
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     for old in list_checkpoints(run_dir)[:-keep]:
         old.unlink(missing_ok=True)
     return path

@@ -52,6 +52,88 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_config(args: argparse.Namespace):
+    from learner.config import ConfigError, TrainConfig, preset_config
+
+    if args.out is None:
+        args.out = f"runs/{args.motion or 'walk'}-{args.schedule or 'phased'}"
+    run_dir = Path(args.out)
+    if args.resume:
+        saved = run_dir / "config.json"
+        if not saved.is_file():
+            raise ConfigError(f"--resume: {saved} does not exist (nothing to resume)")
+        config = TrainConfig.load(saved)
+        # Where and how the resumed run is watched may change; what it computes may not.
+        config.run.address, config.run.metrics_port = args.address, args.metrics_port
+        return config
+    overrides = {k: v for k, v in {
+        "motion": args.motion, "iterations": args.iterations, "actors": args.actors,
+        "envs_per_actor": args.envs_per_actor, "horizon": args.horizon, "seed": args.seed,
+        "out": str(run_dir), "address": args.address, "metrics_port": args.metrics_port,
+        "overlap": args.overlap, "schedule": args.schedule, "alpha": args.alpha,
+        "update_interval": args.update_interval}.items() if v is not None}
+    config = preset_config(args.preset, **overrides)
+    if args.style_form:
+        config.amp.form = args.style_form
+    return config.validate()
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from learner.config import ConfigError
+    from learner.checkpoint import CheckpointError, list_checkpoints
+
+    try:
+        config = _train_config(args)
+        run_dir = Path(config.run.out if not args.resume else args.out)
+        if not args.resume and list_checkpoints(run_dir):
+            raise ConfigError(f"{run_dir} already holds a run with checkpoints: pass --resume to continue it, "
+                              f"or choose another --out")
+    except (ConfigError, CheckpointError) as exc:
+        print(f"phased-amp train: {exc}", file=sys.stderr)
+        return 2
+    from learner.plots import plot_curves
+    from learner.trainer import Trainer
+
+    try:
+        trainer = Trainer(config, run_dir, resume=args.resume)
+    except CheckpointError as exc:
+        print(f"phased-amp train: {exc}", file=sys.stderr)
+        return 2
+    print(f"run folder {run_dir}  ({config.run.actors} actors x {config.run.envs_per_actor} envs, "
+          f"{config.run.iterations} steps, schedule {config.balancer.schedule}, preset {config.preset})")
+    if trainer.endpoints.get("learner_metrics"):
+        print(f"metrics: learner http://{trainer.endpoints['learner_metrics']}/metrics, "
+              f"balancer http://{trainer.endpoints['balancer_metrics']}/metrics")
+    try:
+        summary = trainer.train()
+    except KeyboardInterrupt:
+        print("interrupted: saving a checkpoint (continue with --resume)", file=sys.stderr)
+        trainer.save()
+        return 130
+    finally:
+        trainer.close()
+    png = plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png", total_steps=config.run.iterations,
+                      warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
+    print(f"done: {summary['steps']} steps, {summary['env_steps']:,} env steps in {summary['wall_seconds']:.0f} s; "
+          f"curves {png}, metrics {run_dir / 'metrics.jsonl'}")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from learner.checkpoint import CheckpointError
+    from learner.config import ConfigError
+    from learner.evaluate import evaluate_run
+
+    try:
+        result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed)
+    except (CheckpointError, ConfigError) as exc:
+        print(f"phased-amp eval: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result, indent=2, sort_keys=True))
+    print(f"wrote {Path(args.run) / 'eval.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="phased-amp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -64,6 +146,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("train", help="train AMP (local Ray by default; --address joins a cluster)")
+    p.add_argument("--motion", choices=("walk", "jog", "run"), default=None, help="reference clip (default walk)")
+    p.add_argument("--schedule", choices=("fixed", "ema", "phased"), default=None, help="balancer schedule (default phased)")
+    p.add_argument("--alpha", type=float, default=None, help="EMA factor of the balancer (default 0.9)")
+    p.add_argument("--update-interval", type=int, default=None, help="learner steps between weight refreshes (default 100)")
+    p.add_argument("--iterations", type=int, default=None, help="learner steps (PPO iterations; default 300)")
+    p.add_argument("--actors", type=int, default=None, help="rollout actors (default 2)")
+    p.add_argument("--envs-per-actor", type=int, default=None, help="environments per actor (default 16)")
+    p.add_argument("--horizon", type=int, default=None, help="control steps per actor batch (default 32)")
+    p.add_argument("--preset", choices=("default", "paper"), default="default")
+    p.add_argument("--style-form", choices=("lsgan", "bce"), default=None, help="style reward form (default lsgan)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", default=None, help="run folder (default runs/<motion>-<schedule>)")
+    p.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
+    p.add_argument("--metrics-port", type=int, default=None,
+                   help="serve Prometheus metrics on this port (balancer on port + 1)")
+    p.add_argument("--overlap", action="store_true", default=None,
+                   help="actors sample the next batch while the learner updates (policy lag 1)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a trained run (writes DIR/eval.json)")
+    p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_eval)
     return parser
 
 

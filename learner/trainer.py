@@ -27,8 +27,8 @@ import ray
 import torch
 
 import motions
-from actors.messages import make_codec, pack_normalizer
-from actors.networks import ActorCritic, Discriminator, state_to_arrays
+from actors.messages import encode_broadcast, make_codec
+from actors.networks import ActorCritic, Discriminator
 from actors.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor
 from balancer.messages import decode_weights
@@ -36,7 +36,7 @@ from balancer.service import start_balancer
 from learner.amp import AMPDiscriminatorTrainer
 from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
 from learner.config import TrainConfig
-from learner.monitoring import RunMetrics
+from learner.monitoring import RunMetrics, read_metrics
 from learner.ppo import PPO
 from learner.storage import RolloutStorage
 
@@ -44,7 +44,7 @@ from learner.storage import RolloutStorage
 def _to_torch_tree(obj: Any) -> Any:
     """numpy arrays -> tensors (so checkpoints load with ``weights_only=True``)."""
     if isinstance(obj, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(obj))
+        return torch.from_numpy(np.array(obj, order="C"))  # a writable copy
     if isinstance(obj, dict):
         return {k: _to_torch_tree(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -131,6 +131,8 @@ class Trainer:
         if resume_state is not None:
             self._restore(resume_state)
 
+        if resume_state is not None:
+            _drop_metrics_from(self.run_dir / "metrics.jsonl", self.step)
         self.metrics = RunMetrics(self.run_dir / "metrics.jsonl", metrics_port=rc.metrics_port)
         endpoints = {"learner_metrics": self.metrics.address,
                      "balancer_metrics": ray.get(self.balancer.metrics_address.remote())}
@@ -149,11 +151,10 @@ class Trainer:
         self._norm_by_version[self.policy_version] = (obs_state, amp_state)
         for v in [v for v in self._norm_by_version if v < self.policy_version - 2]:
             del self._norm_by_version[v]
-        payload = {"policy_version": self.policy_version, "disc_version": self.policy_version,
-                   "weights_version": weights.version, "w_task": weights.task, "w_style": weights.style,
-                   "policy": state_to_arrays(self.actor_critic), "disc": state_to_arrays(self.discriminator),
-                   "obs_norm": pack_normalizer(obs_state), "amp_norm": pack_normalizer(amp_state)}
-        return ray.put(self.codec.encode("broadcast", payload))
+        return ray.put(encode_broadcast(
+            self.codec, policy=self.actor_critic, disc=self.discriminator, obs_norm_state=obs_state,
+            amp_norm_state=amp_state, policy_version=self.policy_version, disc_version=self.policy_version,
+            weights_version=weights.version, w_task=weights.task, w_style=weights.style))
 
     def _submit(self, broadcast_ref) -> list:
         return [actor.sample.remote(broadcast_ref) for actor in self.actors]
@@ -278,7 +279,10 @@ class Trainer:
     def _restore(self, state: dict) -> None:
         try:
             self.ppo.load_state_dict(state["ppo"])
-            self.amp.load_state_dict(_to_numpy_tree(state["amp"]))
+            amp_state = dict(state["amp"])
+            if "replay" in amp_state:
+                amp_state["replay"] = _to_numpy_tree(amp_state["replay"])
+            self.amp.load_state_dict(amp_state)
             self.obs_norm.load_state_dict(_to_numpy_tree(state["obs_norm"]))
             self.amp_norm.load_state_dict(_to_numpy_tree(state["amp_norm"]))
             self.rng.bit_generator.state = state["rng"]["numpy"]
@@ -300,6 +304,16 @@ class Trainer:
         ray.kill(self.balancer)
         if self._owns_ray:
             ray.shutdown()
+
+
+def _drop_metrics_from(path: Path, step: int) -> None:
+    """On resume, forget metrics of steps the checkpoint does not cover (logged after it, before a crash)."""
+    if not path.exists():
+        return
+    kept = [r for r in read_metrics(path) if r.get("step", 0) < step]
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))
+    tmp.replace(path)
 
 
 # Run settings that may differ between a run and its resumption (where and how it is watched).

@@ -32,43 +32,57 @@ from .model import ROOT_BODY, body_id
 KEY_BODIES = ("right_hand", "left_hand", "right_foot", "left_foot", "head")
 
 
-def _heading_cos_sin(rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """cos and sin of the heading of root rotation matrices (N, 3, 3); heading 0 if x points up/down."""
-    hx, hy = rot[:, 0, 0], rot[:, 1, 0]
-    norm = np.hypot(hx, hy)
-    degenerate = norm < 1e-9
-    safe = np.where(degenerate, 1.0, norm)
-    return np.where(degenerate, 1.0, hx / safe), np.where(degenerate, 0.0, hy / safe)
-
-
-def _to_heading(c: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Express world vectors v (N, ..., 3) in the heading frame (rotate by -heading about z)."""
-    shape = (-1,) + (1,) * (v.ndim - 2)
-    c, s = c.reshape(shape), s.reshape(shape)
-    x, y = v[..., 0], v[..., 1]
-    return np.stack([c * x + s * y, -s * x + c * y, v[..., 2]], axis=-1)
-
-
 def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: np.ndarray,
-                             qvel: np.ndarray, key_pos: np.ndarray) -> np.ndarray:
-    """Frame features (N, F) from kinematic quantities of N states.
+                             qvel: np.ndarray, key_pos: np.ndarray, out: np.ndarray | None = None,
+                             return_heading: bool = False):
+    """Frame features (N, F) float64 from kinematic quantities of N states.
 
     root_pos (N, 3) and root_rot (N, 3, 3): the root body's data.xpos / data.xmat; qpos (N, nq) and
     qvel (N, nv) with the free joint first; key_pos (N, K, 3): data.xpos of the key bodies.
+    ``out`` (optional, (N, F), may be a strided view, e.g. a history slot) receives the features and is
+    returned. With ``return_heading``: (features, cos heading (N,), sin heading (N,)), the heading used.
+    The heading is 0 where the root x axis points straight up or down (heading undefined).
+
+    Only elementwise operations, so one state and a batch give bit-identical results (no einsum/matmul,
+    whose summation order may depend on the batch size).
     """
-    n = root_pos.shape[0]
-    c, s = _heading_cos_sin(root_rot)
-    tangent = _to_heading(c, s, root_rot[:, :, 0])
-    normal = _to_heading(c, s, root_rot[:, :, 2])
-    lin_vel = _to_heading(c, s, qvel[:, 0:3])
-    # Elementwise products rather than einsum/matmul, so one state and a batch give bit-identical results.
-    w_local = qvel[:, 3:6]
-    w_world = (root_rot[:, :, 0] * w_local[:, 0:1] + root_rot[:, :, 1] * w_local[:, 1:2]
-               + root_rot[:, :, 2] * w_local[:, 2:3])
-    ang_vel = _to_heading(c, s, w_world)
-    key_rel = _to_heading(c, s, key_pos - root_pos[:, None, :]).reshape(n, -1)
-    return np.concatenate([root_pos[:, 2:3], tangent, normal, lin_vel, ang_vel,
-                           qpos[:, 7:], qvel[:, 6:], key_rel], axis=1)
+    n, k = root_pos.shape[0], key_pos.shape[1]
+    nj, nw = qpos.shape[1] - 7, qvel.shape[1] - 6
+    width = 13 + nj + nw + 3 * k
+    if out is None:
+        out = np.empty((n, width))
+    elif out.shape != (n, width):
+        raise ValueError(f"out has shape {out.shape}, the features need {(n, width)}")
+    hx, hy = root_rot[:, 0, 0], root_rot[:, 1, 0]
+    norm = np.hypot(hx, hy)
+    if n and norm.min() >= 1e-9:  # heading defined everywhere (the usual case); same numbers as below
+        c, s = (hx / norm)[:, None], (hy / norm)[:, None]
+    else:  # the root x axis points straight up or down somewhere (or NaN): heading 0 there
+        degenerate = norm < 1e-9
+        safe = np.where(degenerate, 1.0, norm)
+        c = np.where(degenerate, 1.0, hx / safe)[:, None]
+        s = np.where(degenerate, 0.0, hy / safe)[:, None]
+    # The world vectors to express in the heading frame: root x axis, root z axis, root linear velocity,
+    # root angular velocity (body-frame qvel turned to world), key bodies relative to the root.
+    vec = np.empty((n, 4 + k, 3))
+    vec[:, 0] = root_rot[:, :, 0]
+    vec[:, 1] = root_rot[:, :, 2]
+    vec[:, 2] = qvel[:, 0:3]
+    w = qvel[:, 3:6]
+    vec[:, 3] = root_rot[:, :, 0] * w[:, 0:1] + root_rot[:, :, 1] * w[:, 1:2] + root_rot[:, :, 2] * w[:, 2:3]
+    np.subtract(key_pos, root_pos[:, None, :], out=vec[:, 4:])
+    x, y = vec[..., 0], vec[..., 1]
+    turned = np.empty_like(vec)  # rotated by -heading about z
+    turned[..., 0] = c * x + s * y
+    turned[..., 1] = -s * x + c * y
+    turned[..., 2] = vec[..., 2]
+    turned = turned.reshape(n, 3 * (4 + k))
+    out[:, 0] = root_pos[:, 2]
+    out[:, 1:13] = turned[:, :12]
+    out[:, 13:13 + nj] = qpos[:, 7:]
+    out[:, 13 + nj:13 + nj + nw] = qvel[:, 6:]
+    out[:, 13 + nj + nw:] = turned[:, 12:]
+    return (out, c[:, 0], s[:, 0]) if return_heading else out
 
 
 class AmpObservation:

@@ -7,6 +7,7 @@ import pytest
 
 from motions import (CLIP_NAMES, KEY_BODIES, AmpObservation, MotionLibrary, compute_amp_features,
                      load_clip, load_model)
+from motions.amp_obs import features_from_kinematics
 from motions.rotations import quat_from_axis_angle, quat_mul, quat_rotate, quat_to_mat, yaw_quat
 
 
@@ -64,6 +65,78 @@ def test_features_from_simulation_rollout_are_consistent(model, amp, walk):
         logged_v.append(sim.qvel.copy())
         live.append(amp.frame_features(sim))
     np.testing.assert_array_equal(np.array(live), amp.features_batch(np.array(logged_q), np.array(logged_v)))
+
+
+def _reference_features(root_pos, root_rot, qpos, qvel, key_pos):
+    """The straightforward definition (motions' implementation before the fast one), as a slow reference."""
+    hx, hy = root_rot[:, 0, 0], root_rot[:, 1, 0]
+    norm = np.hypot(hx, hy)
+    degenerate = norm < 1e-9
+    safe = np.where(degenerate, 1.0, norm)
+    c, s = np.where(degenerate, 1.0, hx / safe), np.where(degenerate, 0.0, hy / safe)
+
+    def to_heading(v):
+        shape = (-1,) + (1,) * (v.ndim - 2)
+        cc, ss = c.reshape(shape), s.reshape(shape)
+        return np.stack([cc * v[..., 0] + ss * v[..., 1], -ss * v[..., 0] + cc * v[..., 1], v[..., 2]], axis=-1)
+
+    w = qvel[:, 3:6]
+    w_world = root_rot[:, :, 0] * w[:, 0:1] + root_rot[:, :, 1] * w[:, 1:2] + root_rot[:, :, 2] * w[:, 2:3]
+    key_rel = to_heading(key_pos - root_pos[:, None, :]).reshape(len(root_pos), -1)
+    return np.concatenate([root_pos[:, 2:3], to_heading(root_rot[:, :, 0]), to_heading(root_rot[:, :, 2]),
+                           to_heading(qvel[:, 0:3]), to_heading(w_world), qpos[:, 7:], qvel[:, 6:], key_rel],
+                          axis=1), c, s
+
+
+def _random_kinematics(rng, n, degenerate=False, nq=35, nv=34, k=5):
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    rot = np.array([quat_to_mat(qi) for qi in q]).reshape(n, 3, 3)
+    if degenerate:  # root x axis straight up / straight down: heading undefined
+        rot[0] = [[0, 0, -1], [0, 1, 0], [1, 0, 0]]
+        if n > 2:
+            rot[2] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]
+    return (rng.normal(size=(n, 3)), rot, rng.normal(size=(n, nq)), rng.normal(size=(n, nv)),
+            rng.normal(size=(n, k, 3)))
+
+
+@pytest.mark.parametrize("n, degenerate", [(1, False), (16, False), (7, True), (1, True)])
+def test_features_from_kinematics_bit_identical_to_reference_and_per_state(n, degenerate):
+    args = _random_kinematics(np.random.default_rng(n), n, degenerate)
+    ref, ref_c, ref_s = _reference_features(*args)
+    got = features_from_kinematics(*args)
+    assert got.shape == (n, 84) and got.dtype == np.float64
+    np.testing.assert_array_equal(got, ref)
+    for i in range(n):  # one state at a time = the batch, bit for bit
+        np.testing.assert_array_equal(features_from_kinematics(*(a[i:i + 1] for a in args))[0], got[i])
+    if degenerate:
+        assert ref_c[0] == 1.0 and ref_s[0] == 0.0  # heading 0 where the x axis is vertical
+    # In place into a strided view (e.g. the last slot of a frame history), with the heading returned.
+    history = np.full((n, 3, 84), np.nan)
+    out, c, s = features_from_kinematics(*args, out=history[:, -1], return_heading=True)
+    assert np.shares_memory(out, history)
+    np.testing.assert_array_equal(history[:, -1], ref)
+    assert np.isnan(history[:, :-1]).all()
+    np.testing.assert_array_equal(c, ref_c)
+    np.testing.assert_array_equal(s, ref_s)
+
+
+def test_features_from_kinematics_general_shapes():
+    """Joint positions and velocities of different widths (e.g. ball joints), other key-body counts, no states."""
+    args = _random_kinematics(np.random.default_rng(5), 4, nq=7 + 8, nv=6 + 6, k=2)
+    np.testing.assert_array_equal(features_from_kinematics(*args), _reference_features(*args)[0])
+    empty = _random_kinematics(np.random.default_rng(5), 0)
+    assert features_from_kinematics(*empty).shape == (0, 84)
+    with pytest.raises(ValueError):
+        features_from_kinematics(*_random_kinematics(np.random.default_rng(5), 3), out=np.empty((3, 83)))
+
+
+def test_features_from_kinematics_nan_state_stays_nan():
+    args = _random_kinematics(np.random.default_rng(6), 3)
+    args[1][1] = np.nan
+    got = features_from_kinematics(*args)
+    np.testing.assert_array_equal(got, _reference_features(*args)[0])  # NaN positions compare equal
+    assert np.isnan(got[1, 1:7]).all() and np.isfinite(got[[0, 2]]).all()  # no silent heading 0
 
 
 def _yaw_and_shift(qpos, qvel, yaw, shift):

@@ -1,0 +1,144 @@
+"""Physics vs environment throughput: how much of a control step the env's own Python costs.
+
+Where this sits in the data flow: motions -> env (measured here) -> rollout actor -> learner / balancer.
+The rollout actor's budget is that everything except physics and the networks costs < 20 % of a control
+step; this measures the env's share of that on one core, networks excluded.
+
+Both figures use the same work: random actions (uniform in [-1, 1], drawn in advance), episodes from the
+env's own start states, reset on a fall exactly as the env does.
+
+* physics: one MjData of the env's prepared model, raw ``mj_step`` calls; only the calls are timed
+  (ctrl writes, fall checks and resets happen outside the timed blocks). Also reported for 16 MjData
+  stepped in turn (``*_multi_data``), the env's memory pattern, which costs a few % in cache misses.
+* env: ``VecHumanoidEnv`` with 16 envs, everything of ``step`` timed (physics, features, task, resets,
+  output copies).
+
+The two are measured in alternating rounds so that load from other processes hits both alike.
+"""
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from .env_config import EnvConfig
+from .vec_env import VecHumanoidEnv
+
+NUM_ENVS = 16
+ROUNDS = 4
+_ACTION_POOL = 256  # pre-drawn action batches, cycled
+
+
+def run_benchmark(seconds: float = 2.0, config: EnvConfig | None = None, num_envs: int = NUM_ENVS) -> dict[str, float]:
+    """Flat dict of floats (see module docstring); ``seconds`` is the measuring time of each figure."""
+    config = config if config is not None else EnvConfig()
+    venv = VecHumanoidEnv(config, num_envs, seed=0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1.0, 1.0, size=(_ACTION_POOL, num_envs, venv.action_size))
+    physics = _RawPhysics(venv, rng)
+    physics_n = _RawPhysics(venv, rng, num_datas=num_envs)
+
+    per_round = max(float(seconds), 0.05) / ROUNDS
+    phys_steps = phys_time = phys_n_steps = phys_n_time = env_steps = env_time = 0.0
+    env_physics = 0.0
+    for _ in range(ROUNDS):
+        n, t = physics.run(per_round)
+        phys_steps += n
+        phys_time += t
+        n, t = physics_n.run(per_round / 2)
+        phys_n_steps += n
+        phys_n_time += t
+        b = venv.batch
+        before = b.physics_seconds
+        k = 0
+        start = time.perf_counter()
+        while True:
+            for _ in range(8):
+                venv.step(actions[k % _ACTION_POOL])
+                k += 1
+            elapsed = time.perf_counter() - start
+            if elapsed >= per_round:
+                break
+        env_steps += k * num_envs
+        env_time += elapsed
+        env_physics += b.physics_seconds - before
+
+    mj_per_s = phys_steps / phys_time
+    limit = mj_per_s / config.substeps
+    mj_n_per_s = phys_n_steps / phys_n_time
+    env_per_s = env_steps / env_time
+    stats = venv.stats()
+    return {
+        "physics_mj_steps_per_s": mj_per_s,
+        "physics_control_steps_per_s_limit": limit,
+        "env_control_steps_per_s": env_per_s,
+        "env_overhead_fraction": 1.0 - env_per_s / limit,
+        # The same raw loop over num_envs MjData in turn (the env's memory pattern: 16 datas do not fit in
+        # L2 together), and the overhead measured against that: the part the env's Python adds.
+        "physics_mj_steps_per_s_multi_data": mj_n_per_s,
+        "env_overhead_fraction_vs_multi_data": 1.0 - env_per_s * config.substeps / mj_n_per_s,
+        "env_num_envs": float(num_envs),
+        "env_substeps": float(config.substeps),
+        "env_physics_loop_fraction": env_physics / env_time,
+        "env_mean_episode_length": stats["mean_episode_length"],
+    }
+
+
+class _RawPhysics:
+    """mj_step on ``num_datas`` MjData (round robin, ``substeps`` at a time, as the env does) under random
+    PD targets, each restarting from the env's start states on a fall."""
+
+    def __init__(self, venv: VecHumanoidEnv, rng: np.random.Generator, num_datas: int = 1):
+        b = venv.batch
+        self.model, self.batch, self.rng = b.model, b, rng
+        self.datas = [mujoco.MjData(self.model) for _ in range(num_datas)]
+        self.targets = b.actions.targets(rng.uniform(-1.0, 1.0, size=(_ACTION_POOL, b.action_size)))
+        self.actuators = b.actions.actuator_ids
+        self.k = 0
+        for d in self.datas:
+            self._restart(d)
+
+    def _restart(self, d: mujoco.MjData) -> None:
+        st = self.batch.starts
+        u = self.rng.random(3)
+        if u[2] < self.batch.config.default_pose_share:
+            e = st.default_entry
+        else:
+            e = int(st.choose(np.array([u[0]]), np.array([u[1]]))[0])
+        mujoco.mj_resetData(self.model, d)
+        d.qpos[:] = st.qpos[e]
+        d.qvel[:] = st.qvel[e]
+        mujoco.mj_forward(self.model, d)
+
+    def _fallen(self, d: mujoco.MjData) -> bool:
+        if d.qpos[2] < self.batch.config.fall_height:
+            return True
+        bad = self.batch._bad_pair
+        return bool(d.ncon) and any(bad[a][b] for a, b in d.contact.geom.tolist())
+
+    def run(self, seconds: float) -> tuple[float, float]:
+        """(mj_steps, seconds spent inside mj_step) after about ``seconds`` of work."""
+        m, substeps = self.model, self.batch.substeps
+        step, clock = mujoco.mj_step, time.perf_counter
+        timed = 0.0
+        steps = 0
+        start = clock()
+        while clock() - start < seconds:
+            for d in self.datas:
+                d.ctrl[self.actuators] = self.targets[self.k % _ACTION_POOL]
+                self.k += 1
+                t0 = clock()
+                for _ in range(substeps):
+                    step(m, d)
+                timed += clock() - t0
+                steps += substeps
+                if self._fallen(d):
+                    self._restart(d)
+        return float(steps), timed
+
+
+if __name__ == "__main__":
+    for key, value in run_benchmark().items():
+        print(f"{key:<40} {value:12.4g}")

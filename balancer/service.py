@@ -1,0 +1,364 @@
+"""The reward balancer as a named Ray actor.
+
+Where this sits in the data flow: rollout actors send raw mean |r_task| /
+|r_style| magnitude reports (``messages.RewardReport``, msgpack-encoded)
+*directly* to this service with ``handle.report.remote(bytes)`` -- not through
+the learner. The learner calls ``step(s)`` once per iteration, gets the encoded
+``WeightsUpdate`` back and broadcasts it with the policy (one ``ray.put`` that
+every actor reads); the learner multiplies the rewards by exactly those
+weights, so the weights an actor holds, the weights in its report's
+``weights_version`` and the weights the learner applies are the same object.
+
+Pieces:
+
+- :class:`BalancerService`: a plain class (testable without Ray) around a
+  :class:`~balancer.core.RewardBalancer`, with duplicate detection, rejection
+  accounting, Prometheus metrics (:mod:`balancer.metrics`) and save/restore.
+- :func:`start_balancer` / :func:`get_balancer`: create the named Ray actor
+  (``num_cpus=0``: it reserves no CPU slot, it is mostly idle) / look it up.
+
+Reports (``report``) never raise: each call returns ``"accepted"``,
+``"duplicate"`` or ``"rejected:<reason>"`` (reasons in
+:data:`balancer.metrics.REJECT_REASONS`), logs what it refused (rate-limited)
+and counts it. A rejected or duplicate report is never applied. One bad report
+therefore cannot crash an actor's sample loop, whether it waits for the reply
+or not.
+
+Duplicates: **per-actor sequence numbers must be strictly increasing** (the
+rollout actor numbers its reports 1, 2, 3, ...). The service keeps the highest
+``seq`` accepted from each ``actor_id``; a report whose ``seq`` is at or below
+it is a duplicate (a retry, or a resend after a restart) and is ignored. Ray
+runs the tasks one caller submits to an actor in submission order, so an
+in-order stream is never misread as duplicates. Skipped numbers are counted as
+``missing`` (reports lost on the way). Consequence: an actor that restarts
+must either keep numbering where it stopped or use a new ``actor_id`` (e.g.
+with an incarnation suffix); restarting at seq 1 under the old id makes every
+report a duplicate until it passes its old highest seq.
+
+Restarts: ``state_dict()`` holds the core state, the highest seq per actor and
+the counters; the learner saves it in its checkpoints and passes it back with
+``start_balancer(..., state=...)`` on resume or after the actor died. The
+actor is created with ``max_restarts=0`` by default on purpose: Ray would
+restart it by re-running the constructor with its *creation* arguments, which
+silently rolls the moving averages, weights version and seen sequence numbers
+back to the state it was first given. The learner, which owns the
+checkpoints, recreates it instead.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import msgpack
+import ray
+
+from .config import BalancerConfig, BalancerError
+from .core import RewardBalancer
+from .messages import REWARD_REPORT_SCHEMA, decode_report, encode_weights
+from .metrics import REJECT_REASONS, BalancerMetrics
+from .wire import WireError
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_NAME = "phased-amp-balancer"
+SERVICE_STATE_FORMAT = 1
+_STATE_KEYS = frozenset({"format", "balancer", "seen", "counters"})
+_COUNTER_KEYS = frozenset({"duplicate", "missing", "rejected"})
+_LOG_FIRST = 10  # log the first N refusals of each reason, then every _LOG_EVERY-th
+_LOG_EVERY = 1000
+
+
+def _as_config(config: BalancerConfig | Mapping[str, Any] | None) -> BalancerConfig:
+    if config is None:
+        return BalancerConfig()
+    if isinstance(config, BalancerConfig):
+        return config
+    if isinstance(config, Mapping):
+        return BalancerConfig.from_dict(config)
+    raise BalancerError(f"config must be a BalancerConfig or a dict, got {type(config).__name__}")
+
+
+def _count(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise BalancerError(f"invalid service state: {name} must be an int >= 0, got {value!r}")
+    return int(value)
+
+
+def _classify_wire_error(data: Any) -> str:
+    """Reason of a report that failed to decode (only run on the error path)."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        return "decode"
+    try:
+        msg = msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True)
+    except Exception:
+        return "decode"
+    if not isinstance(msg, dict) or set(msg) != {"schema", "kind", "body"}:
+        return "decode"
+    if msg["kind"] != REWARD_REPORT_SCHEMA.kind:
+        return "kind"
+    return "schema"
+
+
+class BalancerService:
+    """The balancer service (see the module docstring). Not thread-safe: as a
+    Ray actor it runs one call at a time.
+
+    config:          a BalancerConfig, or its ``to_dict()``.
+    metrics_host/port: serve ``/metrics`` there (port 0: any free port); port
+                     None (default): do not serve (metrics are still kept, see
+                     ``metrics_text()``). A port that cannot be bound is an error.
+    state:           a ``state_dict()`` to start from (checkpoint resume).
+    max_version_lag: if set, reports collected under weights more than this
+                     many versions older than the published ones are rejected
+                     as "stale". Default None: every version is accepted (the
+                     reports are raw magnitudes, which do not depend on the
+                     weights). Reports from a *newer* version than published
+                     (possible right after a restore) are always accepted.
+    """
+
+    def __init__(self, config: BalancerConfig | Mapping[str, Any] | None = None,
+                 metrics_host: str = "127.0.0.1", metrics_port: int | None = None,
+                 state: Mapping[str, Any] | None = None, max_version_lag: int | None = None) -> None:
+        self._config = _as_config(config)
+        if max_version_lag is not None and (isinstance(max_version_lag, bool)
+                                            or not isinstance(max_version_lag, int) or max_version_lag < 0):
+            raise BalancerError(f"max_version_lag must be None or an int >= 0, got {max_version_lag!r}")
+        self._max_lag = max_version_lag
+        self._core = RewardBalancer(self._config)
+        self._seen: dict[str, int] = {}
+        self._duplicate = 0
+        self._missing = 0
+        self._rejected: dict[str, int] = dict.fromkeys(REJECT_REASONS, 0)
+        # since this process started (not saved):
+        self._handled = 0
+        self._report_seconds = 0.0
+        self._encoded: tuple[int, bytes] | None = None  # (version, encoded published weights)
+        self.metrics = BalancerMetrics()
+        if state is not None:
+            self.load_state_dict(state)
+        self.metrics.update_from(self._core, actors_seen=0 if state is None else len(self._seen))
+        self._metrics_host = metrics_host
+        if metrics_port is not None:
+            self.metrics.serve(metrics_host, metrics_port)
+            logger.info("balancer metrics on %s", self.metrics_address())
+
+    # ----------------------------------------------------------------- reports
+    def report(self, message: bytes) -> str:
+        """Apply one encoded ``RewardReport``. Returns "accepted", "duplicate" or
+        "rejected:<reason>"; never raises."""
+        start = time.perf_counter()
+        try:
+            outcome = self._report(message)
+        except Exception as exc:  # a bug here must not reach (and crash) the reporting actor
+            outcome = self._reject("internal", exc, None)
+            logger.exception("balancer: internal error while handling a report")
+        elapsed = time.perf_counter() - start
+        self._handled += 1
+        self._report_seconds += elapsed
+        self.metrics.add_report_seconds(elapsed)
+        return outcome
+
+    def _report(self, message: Any) -> str:
+        try:
+            r = decode_report(message)
+        except WireError as exc:
+            return self._reject(_classify_wire_error(message), exc, None)
+        if not r.actor_id:
+            return self._reject("value", "empty actor_id", r)
+        if r.seq < 0:
+            return self._reject("value", f"seq {r.seq} < 0", r)
+        if r.weights_version < 0:
+            return self._reject("value", f"weights_version {r.weights_version} < 0", r)
+        highest = self._seen.get(r.actor_id)
+        if highest is not None and r.seq <= highest:
+            self._duplicate += 1
+            self.metrics.count_duplicate()
+            if logger.isEnabledFor(logging.DEBUG):
+                logger.debug("balancer: duplicate report %s seq %d (highest seen %d)",
+                             r.actor_id, r.seq, highest)
+            return "duplicate"
+        lag = self._core.published.version - r.weights_version
+        if self._max_lag is not None and lag > self._max_lag:
+            return self._reject("stale", f"weights_version {r.weights_version} is {lag} versions behind "
+                                         f"(max_version_lag {self._max_lag})", r)
+        try:
+            self._core.report(r.task, r.style, r.count)
+        except BalancerError as exc:
+            return self._reject("value", exc, r)
+        self._seen[r.actor_id] = r.seq
+        if highest is None:
+            self.metrics.actors_seen.set(len(self._seen))
+        elif r.seq > highest + 1:
+            self._missing += r.seq - highest - 1
+            self.metrics.count_missing(r.seq - highest - 1)
+        self.metrics.count_accepted()
+        self.metrics.update_moving_averages(self._core)
+        return "accepted"
+
+    def _reject(self, reason: str, why: Any, report: Any) -> str:
+        n = self._rejected.get(reason, 0) + 1
+        self._rejected[reason] = n
+        self.metrics.count_rejected(reason)
+        if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+            who = f" from {report.actor_id!r} seq {report.seq}" if report is not None else ""
+            logger.warning("balancer: rejected report%s (%s, %d so far): %s", who, reason, n, why)
+        return f"rejected:{reason}"
+
+    # -------------------------------------------------------------------- steps
+    def step(self, learner_step: int) -> bytes:
+        """Move to learner step ``learner_step`` (refreshing the weights if due)
+        and return the published weights, encoded (``messages.encode_weights``).
+        Raises BalancerError for a bad or backwards step: that is a learner bug."""
+        self._core.step(learner_step)
+        self.metrics.update_from(self._core)
+        return self.latest()
+
+    def latest(self) -> bytes:
+        """The last published weights, encoded, without stepping (version 0
+        placeholder 0.5/0.5 before the first step)."""
+        w = self._core.published
+        if self._encoded is None or self._encoded[0] != w.version:
+            self._encoded = (w.version, encode_weights(w))
+        return self._encoded[1]
+
+    # -------------------------------------------------------------------- reads
+    @property
+    def config(self) -> BalancerConfig:
+        return self._config
+
+    def stats(self) -> dict[str, Any]:
+        """Current state and counters as plain data. ``reports_*`` and
+        ``transitions_reported`` are run totals (restored with the state);
+        ``reports_handled`` and ``report_seconds`` count since this process started."""
+        core = self._core
+        w = core.published
+        task, style = core.computed
+        return {
+            "ma_task": core.ma_task,
+            "ma_style": core.ma_style,
+            "computed": {"task": task, "style": style},
+            "published": {"task": w.task, "style": w.style, "version": w.version,
+                          "phase": w.phase, "step": w.step},
+            "next_refresh": core.next_refresh,
+            "reports_accepted": core.reports_accepted,
+            "reports_duplicate": self._duplicate,
+            "reports_missing": self._missing,
+            "reports_rejected": dict(self._rejected),
+            "transitions_reported": core.transitions_reported,
+            "actors_seen": len(self._seen),
+            "reports_handled": self._handled,
+            "report_seconds": self._report_seconds,
+        }
+
+    def metrics_address(self) -> str:
+        """``"host:port"`` of the ``/metrics`` endpoint, or "" if not serving.
+        A wildcard host (0.0.0.0, ::) is given as this node's IP."""
+        address = self.metrics.address
+        if address is None:
+            return ""
+        host, port = address
+        if host in ("", "0.0.0.0", "::"):
+            host = ray.util.get_node_ip_address() if ray.is_initialized() else "127.0.0.1"
+        return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+    def metrics_text(self) -> str:
+        """What a scrape of ``/metrics`` returns (also when not serving)."""
+        return self.metrics.text()
+
+    def ping(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        """Stop serving metrics."""
+        self.metrics.close()
+
+    # ---------------------------------------------------------------- save/load
+    def state_dict(self) -> dict[str, Any]:
+        """Plain msgpack/JSON-able state: ``{"format", "balancer": core state,
+        "seen": {actor_id: highest seq}, "counters": {"duplicate", "missing",
+        "rejected": {reason: n}}}`` (accepted reports are in the core state)."""
+        return {
+            "format": SERVICE_STATE_FORMAT,
+            "balancer": self._core.state_dict(),
+            "seen": dict(self._seen),
+            "counters": {"duplicate": self._duplicate, "missing": self._missing,
+                         "rejected": dict(self._rejected)},
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore a ``state_dict()``. Raises BalancerError and keeps the current
+        state on a wrong key, type or value, or a state of another config."""
+        if not isinstance(state, Mapping):
+            raise BalancerError(f"service state must be a mapping, got {type(state).__name__}")
+        if set(state) != _STATE_KEYS:
+            raise BalancerError(f"service state keys wrong: missing {sorted(_STATE_KEYS - set(state))}, "
+                                f"unexpected {sorted(str(k) for k in set(state) - _STATE_KEYS)}")
+        if state["format"] != SERVICE_STATE_FORMAT or isinstance(state["format"], bool):
+            raise BalancerError(f"service state format {state['format']!r} (expected {SERVICE_STATE_FORMAT})")
+        seen_in = state["seen"]
+        if not isinstance(seen_in, Mapping):
+            raise BalancerError(f"invalid service state: seen must be a mapping, got {type(seen_in).__name__}")
+        seen: dict[str, int] = {}
+        for actor, seq in seen_in.items():
+            if not isinstance(actor, str) or not actor:
+                raise BalancerError(f"invalid service state: actor id {actor!r} is not a non-empty str")
+            seen[actor] = _count(f"seen[{actor!r}]", seq)
+        counters = state["counters"]
+        if not isinstance(counters, Mapping) or set(counters) != _COUNTER_KEYS:
+            raise BalancerError(f"invalid service state: counters must be a mapping with keys "
+                                f"{sorted(_COUNTER_KEYS)}, got {counters!r}")
+        duplicate = _count("counters['duplicate']", counters["duplicate"])
+        missing = _count("counters['missing']", counters["missing"])
+        if not isinstance(counters["rejected"], Mapping):
+            raise BalancerError("invalid service state: counters['rejected'] must be a mapping")
+        rejected = dict.fromkeys(REJECT_REASONS, 0)
+        for reason, n in counters["rejected"].items():
+            if not isinstance(reason, str):
+                raise BalancerError(f"invalid service state: rejection reason {reason!r} is not a str")
+            rejected[reason] = _count(f"counters['rejected'][{reason!r}]", n)
+        core_state = state["balancer"]
+        accepted = core_state.get("reports_accepted") if isinstance(core_state, Mapping) else None
+        if isinstance(accepted, int) and accepted < len(seen):
+            raise BalancerError(f"invalid service state: {len(seen)} actors seen but only "
+                                f"{accepted} reports accepted")
+        self._core.load_state_dict(core_state)  # validates everything else; atomic
+        self._seen, self._duplicate, self._missing, self._rejected = seen, duplicate, missing, rejected
+        self._encoded = None
+        self.metrics.update_from(self._core, actors_seen=len(seen))
+
+
+# ------------------------------------------------------------------- Ray actor
+def start_balancer(config: BalancerConfig | Mapping[str, Any] | None = None, name: str = DEFAULT_NAME,
+                   namespace: str | None = None, metrics_port: int | None = None,
+                   state: Mapping[str, Any] | None = None, detached: bool = False, *,
+                   metrics_host: str = "127.0.0.1", max_version_lag: int | None = None,
+                   max_restarts: int = 0, wait: bool = True):
+    """Create the named balancer actor and return its handle.
+
+    The config and ``state`` are validated here first, so a bad one raises
+    BalancerError in the caller. A live actor of the same name is an error
+    (ValueError from Ray): there is one balancer per run. ``detached=True``
+    makes it outlive the driver. ``max_restarts=0`` (default): see the module
+    docstring. ``wait`` (default True) returns only once the actor is up (its
+    metrics port bound); a failure to start raises here.
+    """
+    cfg = _as_config(config)
+    BalancerService(cfg, state=state, max_version_lag=max_version_lag)  # validate, without Ray or a port
+    actor_cls = ray.remote(num_cpus=0, max_restarts=max_restarts)(BalancerService)
+    handle = actor_cls.options(name=name, namespace=namespace, get_if_exists=False,
+                               lifetime="detached" if detached else None).remote(
+        cfg.to_dict(), metrics_host=metrics_host, metrics_port=metrics_port, state=state,
+        max_version_lag=max_version_lag)
+    if wait:
+        ray.get(handle.ping.remote())
+    return handle
+
+
+def get_balancer(name: str = DEFAULT_NAME, namespace: str | None = None):
+    """The handle of the running balancer actor ``name`` (ValueError if there is none)."""
+    return ray.get_actor(name, namespace=namespace)
+
+
+__all__ = ["BalancerService", "start_balancer", "get_balancer", "DEFAULT_NAME", "SERVICE_STATE_FORMAT"]

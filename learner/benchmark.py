@@ -1,0 +1,129 @@
+"""Benchmark of the learning side, measured side by side in one run on this machine.
+
+- ``learner_update_samples_per_s``: transitions per second through one full learner update (PPO epochs
+  over the batch plus the discriminator epochs with gradient penalty and replay), default preset sizes;
+- ``learner_bare_samples_per_s``: the same number of forward/backward/Adam passes over the same network
+  sizes, with nothing else (no losses beyond a mean, no GAE, no penalty), on the same threads;
+- ``learner_update_efficiency`` = update / bare (target >= 0.7);
+- ``train_env_steps_per_s``: the whole system (`Trainer`, overlap on, 2 actors) in env steps per second,
+  next to ``sampling_only_env_steps_per_s`` (the same 2 actors sampling with nothing else running), and
+  ``train_keeps_fraction`` = train / sampling-only (target >= 0.6).
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from actors.networks import ActorCritic, Discriminator
+from learner.amp import AMPDiscriminatorTrainer
+from learner.config import preset_config
+from learner.ppo import PPO
+from learner.storage import RolloutStorage
+
+OBS, ACT, AMP = 86, 28, 168
+
+
+def _fake_storage(cfg, g: torch.Generator) -> RolloutStorage:
+    T, N = cfg.run.horizon, cfg.run.actors * cfg.run.envs_per_actor
+    r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    return RolloutStorage.from_arrays(obs=r(T, N, OBS), actions=r(T, N, ACT), log_probs=r(T, N) - 30,
+                                      values=r(T, N), rewards=r(T, N), terminated=torch.zeros(T, N, dtype=torch.bool),
+                                      truncated=torch.zeros(T, N, dtype=torch.bool), final_values=r(T, N),
+                                      last_values=r(N))
+
+
+def _update_rate(cfg, seconds: float) -> tuple[float, int, int]:
+    g = torch.Generator().manual_seed(0)
+    net = cfg.network
+    ac = ActorCritic(OBS, ACT, net.policy_hidden, net.activation, net.init_log_std)
+    disc = Discriminator(AMP, net.disc_hidden, net.activation)
+    ppo, amp = PPO(ac, cfg.ppo), AMPDiscriminatorTrainer(disc, cfg.amp)
+    storage = _fake_storage(cfg, g)
+    B = storage.num_steps * storage.num_envs
+    agent, demo = torch.randn(B, AMP, generator=g), torch.randn(B, AMP, generator=g)
+    samples, start = 0, time.perf_counter()
+    ppo_mb = disc_mb = 0
+    while time.perf_counter() - start < seconds or samples == 0:
+        storage.compute_returns(cfg.ppo.gamma, cfg.ppo.lam)
+        s1 = ppo.update(storage, g)
+        s2 = amp.update(agent, demo, g)
+        ppo_mb, disc_mb = s1["num_minibatches"], s2["num_minibatches"]
+        samples += B
+    return samples / (time.perf_counter() - start), ppo_mb, disc_mb
+
+
+def _bare_rate(cfg, seconds: float, ppo_mb: int, disc_mb: int) -> float:
+    """Same passes with nothing but forward, mean, backward, Adam."""
+    g = torch.Generator().manual_seed(1)
+    net = cfg.network
+    ac = ActorCritic(OBS, ACT, net.policy_hidden, net.activation)
+    disc = Discriminator(AMP, net.disc_hidden, net.activation)
+    opt_a = torch.optim.Adam(ac.parameters(), lr=1e-4)
+    opt_d = torch.optim.Adam(disc.parameters(), lr=1e-4)
+    B = cfg.run.horizon * cfg.run.actors * cfg.run.envs_per_actor
+    mb, dmb = cfg.ppo.minibatch_size, cfg.amp.disc_minibatch_size
+    obs, amp_x = torch.randn(mb, OBS, generator=g), torch.randn(2 * dmb, AMP, generator=g)
+    samples, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds or samples == 0:
+        for _ in range(ppo_mb):
+            loss = ac.actor(obs).mean() + ac.critic(obs).mean()
+            opt_a.zero_grad()
+            loss.backward()
+            opt_a.step()
+        for _ in range(disc_mb):
+            loss = disc(amp_x).mean()
+            opt_d.zero_grad()
+            loss.backward()
+            opt_d.step()
+        samples += B
+    return samples / (time.perf_counter() - start)
+
+
+def _system_rates(seconds: float) -> tuple[float, float]:
+    import ray
+
+    from actors.benchmark import _actors_rate
+    from learner.trainer import Trainer
+
+    iterations = 1000
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = preset_config("default", iterations=iterations, out=str(Path(tmp) / "run"), overlap=True,
+                            checkpoint_every=iterations, update_interval=10)
+        trainer = Trainer(cfg, Path(tmp) / "run", quiet=True)
+        try:
+            trainer.train(until=2)  # warm-up
+            t0, s0 = time.perf_counter(), trainer.env_steps
+            target = trainer.step + 2
+            while True:
+                trainer.train(until=target)
+                if time.perf_counter() - t0 >= seconds * 2:
+                    break
+                target += 2
+            train_rate = (trainer.env_steps - s0) / (time.perf_counter() - t0)
+            weights = ray.get(trainer.balancer.step.remote(trainer.step))
+            from balancer.messages import decode_weights
+            ref = trainer._broadcast(decode_weights(weights))
+            sample_rate = _actors_rate(ref, trainer.actors, seconds * 2)
+        finally:
+            trainer.close()
+    return train_rate, sample_rate
+
+
+def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
+    cfg = preset_config("default", iterations=100)
+    torch.set_num_threads(cfg.run.learner_threads)
+    update, ppo_mb, disc_mb = _update_rate(cfg, seconds * 2)
+    bare = _bare_rate(cfg, seconds * 2, ppo_mb, disc_mb)
+    train_rate, sample_rate = _system_rates(seconds)
+    return {
+        "learner_update_samples_per_s": update,
+        "learner_bare_samples_per_s": bare,
+        "learner_update_efficiency": update / bare,
+        "train_env_steps_per_s": train_rate,
+        "sampling_only_env_steps_per_s": sample_rate,
+        "train_keeps_fraction": train_rate / sample_rate,
+    }

@@ -1,0 +1,275 @@
+"""Evaluation of a trained run: roll its policy out and score style, pose and task completion.
+
+Role in the data flow: training (``learner/trainer.py``) writes ``RUN/config.json``,
+``RUN/checkpoints/step-XXXXXXX.pt`` and ``RUN/metrics.jsonl`` -> :func:`evaluate_run` reads the config
+and the latest checkpoint, runs the policy in one :class:`actors.env.HumanoidEnv` built from the run's
+``EnvConfig`` and writes ``RUN/eval.json`` (``learner/plots.py`` draws the training curves from
+``metrics.jsonl``). :func:`evaluate_policy` is the lower level: it takes the objects (policy,
+normalisers, discriminator, env), so an untrained policy (:func:`untrained_policy`) can be scored as a
+baseline with the same code, e.g. under a trained run's discriminator (:func:`load_run`).
+
+Metrics (episodes run one after another in one env, seeded once with ``seed``):
+
+* ``disc_reward``: mean per-step style reward ``style_reward(D(amp_norm(amp_obs)), amp.form)`` of the
+  run's own discriminator over every simulated step (None without a discriminator);
+* ``pose_error`` (+ ``_position``, ``_rotation``, ``_joint``): mean over every simulated frame (the state
+  after each control step; the reset state itself, a clip frame, is not counted) of the
+  nearest-reference pose error of ``learner/pose_error.py`` against the env's motion clips;
+* ``task_completion``: ``targets_per_episode`` (mean targets reached per episode) and ``no_fall_share``
+  (share of episodes ending without a fall, i.e. by the time limit), also flattened to top-level keys;
+* ``fall_rate``: share of episodes that terminated (a fall, or a numerically unstable state: those are
+  also counted in ``unstable_episodes``), ``= 1 - no_fall_share``;
+* ``episode_length_mean`` (control steps), ``episode_return_mean`` (summed r_task) and
+  ``task_reward_mean`` (per step), ``steps`` (simulated steps in all), ``episodes``, ``seed``,
+  ``deterministic``, and for a run ``step`` / ``env_steps`` of the checkpoint and its file name.
+
+The policy acts on observations normalised with the checkpoint's observation normaliser; by default it
+takes the mean action (``deterministic=True``), otherwise it samples with a torch generator seeded
+with ``seed``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from actors.env import HumanoidEnv
+from actors.env_config import EnvConfig
+from actors.networks import ActorCritic, Discriminator, style_reward
+from actors.normalizer import RunningNormalizer
+from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from learner.config import ConfigError, NetworkConfig, TrainConfig
+from learner.pose_error import PoseErrorMetric
+
+EVAL_FILE = "eval.json"
+
+
+# ---------------------------------------------------------------------------------------------------
+# Loading a run
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass
+class RunArtifacts:
+    """What :func:`load_run` restores from a run folder (networks in eval mode, CPU)."""
+
+    run_dir: Path
+    config: TrainConfig
+    checkpoint: Path
+    step: int
+    env_steps: int
+    env: HumanoidEnv
+    actor_critic: ActorCritic
+    discriminator: Discriminator
+    obs_norm: RunningNormalizer
+    amp_norm: RunningNormalizer
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """``RUN/config.json`` as a TrainConfig; CheckpointError naming the file if missing or invalid."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file (not a run folder written by `phased-amp train`?)")
+    try:
+        return TrainConfig.load(path)
+    except ConfigError as exc:
+        msg = str(exc)
+        raise CheckpointError(msg if str(path) in msg else f"{path}: invalid run config: {msg}") from exc
+
+
+def _numpy_norm_state(state: Any, path: Path, name: str) -> dict:
+    if not isinstance(state, Mapping) or not {"mean", "var", "count"} <= set(state):
+        raise CheckpointError(f"{path}: checkpoint entry {name!r} is not a normaliser state")
+    conv = lambda v: v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v  # noqa: E731
+    return {k: conv(state[k]) for k in ("mean", "var", "count")}
+
+
+def load_run(run_dir: Path, seed: int | None = None) -> RunArtifacts:
+    """Config, latest checkpoint, env, networks and normalisers of a run folder.
+
+    Every problem (no config.json, no checkpoint, a corrupt checkpoint, weights that do not fit the
+    config) is a :class:`~learner.checkpoint.CheckpointError` naming the file.
+    """
+    run_dir = Path(run_dir)
+    config = load_run_config(run_dir)
+    path = latest_checkpoint(run_dir)
+    state = load_checkpoint(path)
+    env = HumanoidEnv(config.env)
+    net = config.network
+    actor_critic = ActorCritic(env.observation_size, env.action_size, net.policy_hidden, net.activation,
+                               net.init_log_std)
+    discriminator = Discriminator(env.amp_obs_size, net.disc_hidden, net.activation)
+    obs_norm = RunningNormalizer(env.observation_size)
+    amp_norm = RunningNormalizer(env.amp_obs_size)
+    try:
+        actor_critic.load_state_dict(state["ppo"]["actor_critic"])
+        discriminator.load_state_dict(state["amp"]["discriminator"])
+        obs_norm.load_state_dict(_numpy_norm_state(state["obs_norm"], path, "obs_norm"))
+        amp_norm.load_state_dict(_numpy_norm_state(state["amp_norm"], path, "amp_norm"))
+        step, env_steps = int(state["step"]), int(state["env_steps"])
+    except CheckpointError:
+        raise
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: checkpoint does not fit {run_dir / 'config.json'}: "
+                              f"{type(exc).__name__}: {exc}") from exc
+    actor_critic.eval()
+    discriminator.eval()
+    return RunArtifacts(run_dir=run_dir, config=config, checkpoint=path, step=step, env_steps=env_steps,
+                        env=env, actor_critic=actor_critic, discriminator=discriminator,
+                        obs_norm=obs_norm, amp_norm=amp_norm)
+
+
+def untrained_policy(env: HumanoidEnv, network: NetworkConfig | None = None, seed: int = 0) -> ActorCritic:
+    """A randomly initialised ActorCritic for ``env`` (torch seeded with ``seed``): the baseline policy."""
+    net = NetworkConfig() if network is None else network
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        ac = ActorCritic(env.observation_size, env.action_size, net.policy_hidden, net.activation,
+                         net.init_log_std)
+    return ac.eval()
+
+
+# ---------------------------------------------------------------------------------------------------
+# Rolling out and scoring
+# ---------------------------------------------------------------------------------------------------
+
+def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
+                    obs_norm: RunningNormalizer | None = None,
+                    discriminator: Discriminator | None = None,
+                    amp_norm: RunningNormalizer | None = None, style_form: str = "lsgan",
+                    episodes: int = 10, seed: int = 0, deterministic: bool = True,
+                    pose_metric: PoseErrorMetric | None = None, max_steps: int | None = None) -> dict[str, Any]:
+    """Run ``episodes`` full episodes of ``actor_critic`` in ``env`` and return the metrics dict.
+
+    ``env``: a HumanoidEnv (reset here with ``seed``) or an EnvConfig to build one from.
+    ``obs_norm`` / ``amp_norm``: normalisers applied before the policy / the discriminator (None: the
+    raw observation). ``discriminator`` None: ``disc_reward`` is None. ``pose_metric``: default one
+    built on the env's motion clips. ``max_steps``: optional cap on the control steps of one episode
+    (below the env's time limit; an episode cut by it counts as not fallen).
+    See the module docstring for the keys.
+    """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = HumanoidEnv(env) if isinstance(env, EnvConfig) else env
+    if actor_critic.obs_size != env.observation_size or actor_critic.action_size != env.action_size:
+        raise ValueError(f"policy sizes (obs {actor_critic.obs_size}, action {actor_critic.action_size}) do not "
+                         f"fit the env (obs {env.observation_size}, action {env.action_size})")
+    if discriminator is not None and discriminator.amp_obs_size != env.amp_obs_size:
+        raise ValueError(f"discriminator input {discriminator.amp_obs_size} != env amp_obs_size {env.amp_obs_size}")
+    metric = pose_metric if pose_metric is not None else PoseErrorMetric(env.library.clips, env.model)
+    generator = None if deterministic else torch.Generator().manual_seed(int(seed))
+    was_training = actor_critic.training
+    actor_critic.eval()
+
+    lengths, returns, targets, terminated_eps, unstable_eps = [], [], [], 0, 0
+    qpos_frames, amp_frames, task_rewards = [], [], []
+    obs, _ = env.reset(seed=int(seed))
+    for episode in range(int(episodes)):
+        if episode:
+            obs, _ = env.reset()
+        steps, ret, info = 0, 0.0, {"targets_reached": 0, "unstable": False}
+        while True:
+            x = obs[None] if obs_norm is None else obs_norm.normalize(obs[None])
+            action, _, _ = actor_critic.act(torch.as_tensor(x, dtype=torch.float32),
+                                            deterministic=deterministic, generator=generator)
+            obs, reward, terminated, truncated, info = env.step(action[0].numpy())
+            steps += 1
+            ret += reward
+            task_rewards.append(reward)
+            qpos_frames.append(env.data.qpos.copy())
+            amp_frames.append(info["amp_obs"])
+            if terminated or truncated or (max_steps is not None and steps >= max_steps):
+                break
+        lengths.append(steps)
+        returns.append(ret)
+        targets.append(info["targets_reached"])
+        terminated_eps += int(terminated)
+        unstable_eps += int(info["unstable"])
+    if was_training:
+        actor_critic.train()
+
+    qpos = np.stack(qpos_frames)
+    finite = np.isfinite(qpos).all(axis=1)  # an exploded final state has no meaningful pose
+    pose = metric.batch(qpos[finite]) if finite.any() else None
+    disc_reward = None
+    if discriminator is not None:
+        amp = np.stack(amp_frames)
+        amp = np.nan_to_num(amp, nan=0.0, posinf=0.0, neginf=0.0)
+        x = amp if amp_norm is None else amp_norm.normalize(amp)
+        with torch.no_grad():
+            logits = discriminator(torch.as_tensor(x, dtype=torch.float32))
+            disc_reward = float(style_reward(logits, style_form).mean())
+
+    n = int(episodes)
+    fall_rate = terminated_eps / n
+    no_fall_share = 1.0 - fall_rate
+    targets_per_episode = float(np.mean(targets))
+    mean = lambda key: float(pose[key].mean()) if pose is not None else None  # noqa: E731
+    return {
+        "disc_reward": disc_reward,
+        "style_form": style_form if discriminator is not None else None,
+        "pose_error": mean("total"),
+        "pose_error_position": mean("position"),
+        "pose_error_rotation": mean("rotation"),
+        "pose_error_joint": mean("joint"),
+        "task_completion": {"targets_per_episode": targets_per_episode, "no_fall_share": no_fall_share},
+        "targets_per_episode": targets_per_episode,
+        "no_fall_share": no_fall_share,
+        "fall_rate": fall_rate,
+        "unstable_episodes": unstable_eps,
+        "episode_length_mean": float(np.mean(lengths)),
+        "episode_return_mean": float(np.mean(returns)),
+        "task_reward_mean": float(np.mean(task_rewards)),
+        "steps": int(len(task_rewards)),
+        "episodes": n,
+        "seed": int(seed),
+        "deterministic": bool(deterministic),
+    }
+
+
+def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0, deterministic: bool = True) -> dict[str, Any]:
+    """Evaluate the latest checkpoint of ``run_dir`` (see the module docstring); writes ``RUN/eval.json``
+    atomically and returns the same dict (with ``step``, ``env_steps``, ``checkpoint``, ``motions``).
+
+    Raises CheckpointError naming the file for a missing / invalid config.json or checkpoint.
+    """
+    run = load_run(Path(run_dir))
+    result = evaluate_policy(run.actor_critic, run.env, obs_norm=run.obs_norm, discriminator=run.discriminator,
+                             amp_norm=run.amp_norm, style_form=run.config.amp.form, episodes=episodes,
+                             seed=seed, deterministic=deterministic)
+    result.update({"step": run.step, "env_steps": run.env_steps, "checkpoint": run.checkpoint.name,
+                   "motions": list(run.config.env.motions)})
+    write_json_atomic(run.run_dir / EVAL_FILE, result)
+    return result
+
+
+def write_json_atomic(path: Path, obj: Any) -> Path:
+    """Write ``obj`` as JSON (non-finite floats become null) via a temporary file and a rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    text = json.dumps(_finite(obj), indent=2, sort_keys=True) + "\n"
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj

@@ -1,0 +1,149 @@
+"""Training curves of a run: one PNG drawn from its ``metrics.jsonl``.
+
+Role in the data flow: the trainer appends one JSON object per learner step to ``RUN/metrics.jsonl``
+(``learner/monitoring.py``; non-finite values are written as null) and checkpoints to
+``RUN/checkpoints/`` -> :func:`plot_curves` reads the metrics file (``learner/evaluate.py`` reads the
+checkpoints) and draws a grid of panels against the learner step:
+
+    rewards (task, style)            | balancer weights (w_task, w_style)
+    balancer moving averages (MAs)   | discriminator loss and accuracies (agent, demo)
+    episode length and fall rate     | PPO policy and value losses
+
+with dashed vertical lines at the phase boundaries of the phased schedule, ``warmup_end`` and
+``transition_end`` (fractions of ``total_steps``). Records where a value is null or missing are left
+out of that series (the line joins its neighbours; e.g. ``fall_rate`` is null in steps where no episode
+ended), never drawn as zeros; a positive value loss uses a log axis. The figure is rendered with matplotlib's Agg backend (no display needed) and saved atomically (temporary
+file, then rename), so a reader never sees half a PNG.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+#: Panels: (title, [(metric key, label)], right-axis series or None).
+PANELS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[tuple[str, str], ...]], ...] = (
+    ("rewards (per step)", (("task_reward_mean", "task"), ("style_reward_mean", "style")), ()),
+    ("balancer weights", (("w_task", "w_task"), ("w_style", "w_style")), ()),
+    ("balancer moving averages", (("ma_task", "MA task"), ("ma_style", "MA style")), ()),
+    ("discriminator", (("disc_loss", "loss"),), (("disc_agent_acc", "agent acc"), ("disc_demo_acc", "demo acc"))),
+    ("episodes", (("episode_length_mean", "length (steps)"),), (("fall_rate", "fall rate"),)),
+    ("PPO losses", (("policy_loss", "policy"),), (("value_loss", "value"),)),
+)
+
+
+def read_metrics_records(path: Path) -> list[dict[str, Any]]:
+    """The JSON objects of a metrics.jsonl, one per line; blank lines and a torn (unparsable) line,
+    e.g. the last one of a crashed run, are skipped."""
+    records = []
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(obj, dict):
+                records.append(obj)
+    return records
+
+
+def _value(record: dict, key: str) -> float:
+    v = record.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return math.nan
+    return float(v) if math.isfinite(v) else math.nan
+
+
+def _series(steps: Sequence[float], records: Sequence[dict], key: str) -> tuple[list[float], list[float]]:
+    """(x, y) of the records where both the step and ``key`` are finite numbers."""
+    pairs = [(x, _value(r, key)) for x, r in zip(steps, records)]
+    pairs = [(x, y) for x, y in pairs if math.isfinite(x) and math.isfinite(y)]
+    return [x for x, _ in pairs], [y for _, y in pairs]
+
+
+def _infer_total_steps(metrics_path: Path, steps: list[float]) -> int | None:
+    """run.iterations of a config.json next to the metrics file, else the last step + 1."""
+    config = metrics_path.parent / "config.json"
+    try:
+        total = json.loads(config.read_text())["run"]["iterations"]
+        if isinstance(total, int) and total > 0:
+            return total
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    finite = [s for s in steps if math.isfinite(s)]
+    return int(max(finite)) + 1 if finite else None
+
+
+def plot_curves(metrics_path: Path, out_png: Path, total_steps: int | None = None,
+                warmup_end: float = 0.2, transition_end: float = 0.3) -> Path:
+    """Draw the training curves of ``metrics_path`` (metrics.jsonl) into ``out_png``; returns its path.
+
+    ``total_steps``: the run's learner steps, for the phase lines at ``warmup_end * total_steps`` and
+    ``transition_end * total_steps`` (default: ``run.iterations`` of a config.json beside the metrics
+    file, else the last logged step + 1). An empty metrics file gives empty panels.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metrics_path, out_png = Path(metrics_path), Path(out_png)
+    records = read_metrics_records(metrics_path)
+    steps = [(_value(r, "step") if "step" in r else float(i)) for i, r in enumerate(records)]
+    total = total_steps if total_steps is not None else _infer_total_steps(metrics_path, steps)
+    boundaries = []
+    if total:
+        boundaries = [(f * total, name) for f, name in ((warmup_end, "warm-up end"),
+                                                         (transition_end, "transition end"))
+                      if f is not None and math.isfinite(f) and 0.0 < f <= 1.0]
+
+    ncols = 2
+    nrows = math.ceil(len(PANELS) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(12, 3.2 * nrows), squeeze=False, sharex=True)
+    try:
+        for ax, (title, left, right) in zip(axes.flat, PANELS):
+            handles = []
+            for key, label in left:
+                handles += ax.plot(*_series(steps, records, key), label=label, linewidth=1.2)
+            if right:
+                ax2 = ax.twinx()
+                colours = ("tab:green", "tab:red", "tab:purple")
+                for (key, label), colour in zip(right, colours):
+                    xs, ys = _series(steps, records, key)
+                    handles += ax2.plot(xs, ys, label=label, linewidth=1.0, color=colour, alpha=0.8)
+                    if key == "value_loss" and ys and min(ys) > 0:
+                        ax2.set_yscale("log")
+                        ax2.set_ylabel("value loss (log)", fontsize=8)
+                if any(k.endswith("acc") or k == "fall_rate" for k, _ in right):
+                    ax2.set_ylim(-0.02, 1.02)
+            for x, name in boundaries:
+                ax.axvline(x, color="0.4", linestyle="--", linewidth=0.9)
+            ax.set_title(title, fontsize=10)
+            ax.grid(True, alpha=0.3)
+            if handles:
+                ax.legend(handles, [h.get_label() for h in handles], fontsize=8, loc="best")
+        for ax in axes[-1]:
+            ax.set_xlabel("learner step")
+        for ax in list(axes.flat)[len(PANELS):]:
+            ax.set_visible(False)
+        subtitle = f"{metrics_path}"
+        if boundaries:
+            subtitle += "  |  dashed: " + ", ".join(f"{name} (step {x:g})" for x, name in boundaries)
+        fig.suptitle(subtitle, fontsize=9)
+        fig.tight_layout()
+        out_png.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out_png.with_name(f".{out_png.stem}.tmp-{os.getpid()}.png")
+        try:
+            fig.savefig(tmp, format="png", dpi=100)
+            os.replace(tmp, out_png)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    finally:
+        plt.close(fig)
+    return out_png

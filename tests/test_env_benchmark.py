@@ -1,0 +1,18 @@
+"""The physics / env throughput benchmark runs and reports consistent flat floats (speed itself is not
+asserted here: the machine running the suite is shared)."""
+import pytest
+
+from actors.benchmark_physics import run_benchmark
+
+
+def test_benchmark_figures_are_consistent():
+    r = run_benchmark(seconds=0.4)
+    for key in ("physics_mj_steps_per_s", "physics_control_steps_per_s_limit", "env_control_steps_per_s",
+                "env_overhead_fraction"):
+        assert isinstance(r[key], float)
+    assert all(isinstance(v, float) for v in r.values())
+    assert r["physics_mj_steps_per_s"] > 1000
+    assert r["physics_control_steps_per_s_limit"] == pytest.approx(r["physics_mj_steps_per_s"] / 4)
+    assert r["env_overhead_fraction"] == pytest.approx(
+        1 - r["env_control_steps_per_s"] / r["physics_control_steps_per_s_limit"])
+    assert 0 < r["env_control_steps_per_s"] < 1.2 * r["physics_control_steps_per_s_limit"]

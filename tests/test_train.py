@@ -1,0 +1,158 @@
+"""End-to-end training on a real local Ray with real MuJoCo actors: files, metrics, balancer weights
+actually used by the learner, resume equivalence and checkpoint safety."""
+import json
+import math
+
+import numpy as np
+import pytest
+import ray
+import torch
+
+from learner.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
+from learner.cli import main
+from learner.config import preset_config
+from learner.monitoring import read_metrics
+from learner.trainer import Trainer
+
+REQUIRED = ("step", "env_steps", "w_task", "w_style", "weights_version", "phase", "ma_task", "ma_style",
+            "task_reward_mean", "style_reward_mean", "disc_loss", "disc_agent_acc", "disc_demo_acc",
+            "policy_loss", "value_loss", "episode_length_mean", "fall_rate", "env_steps_per_s", "policy_lag")
+
+
+def test_cli_train_writes_run_folder_and_discriminator_learns(ray_local, tmp_path):
+    out = tmp_path / "run"
+    rc = main(["train", "--motion", "walk", "--schedule", "phased", "--iterations", "12", "--actors", "2",
+               "--envs-per-actor", "8", "--horizon", "32", "--update-interval", "2", "--seed", "3",
+               "--out", str(out)])
+    assert rc == 0
+    for name in ("config.json", "metrics.jsonl", "summary.json", "curves.png", "endpoints.json"):
+        assert (out / name).is_file(), name
+    assert list_checkpoints(out)
+    records = read_metrics(out / "metrics.jsonl")
+    assert [r["step"] for r in records] == list(range(12))
+    for r in records:
+        for key in REQUIRED:
+            assert key in r, key
+        for key in ("disc_loss", "policy_loss", "value_loss", "task_reward_mean", "style_reward_mean"):
+            assert math.isfinite(r[key]), (key, r)
+    # The discriminator separates demonstrations from the (almost random) policy within the run.
+    assert records[0]["disc_demo_acc"] < 0.8
+    assert np.mean([r["disc_demo_acc"] for r in records[-3:]]) > 0.8
+    assert np.mean([r["disc_agent_acc"] for r in records[-3:]]) > 0.8
+    config = json.loads((out / "config.json").read_text())
+    assert config["run"]["iterations"] == 12 and config["balancer"]["schedule"] == "phased"
+
+    # A second `train` into the same folder without --resume is refused, nothing is overwritten.
+    before = (out / "metrics.jsonl").read_bytes()
+    assert main(["train", "--iterations", "12", "--out", str(out)]) == 2
+    assert (out / "metrics.jsonl").read_bytes() == before
+
+
+def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local, tmp_path):
+    # Phased schedule over 10 steps: 0.5/0.5 before step 2, blend at 2, computed weights from step 3 on.
+    cfg = preset_config("default", iterations=10, actors=2, envs_per_actor=4, horizon=16, update_interval=1,
+                        out=str(tmp_path / "run"), checkpoint_every=100)
+    trainer = Trainer(cfg, tmp_path / "run", quiet=True)
+    try:
+        seen = []
+        for step in range(10):
+            trainer.train(until=step + 1)
+            c = trainer.last_combination
+            published = ray.get(trainer.balancer.stats.remote())["published"]
+            # The weights the learner multiplied are exactly the balancer's published ones for this step...
+            assert (c["w_task"], c["w_style"], c["weights_version"]) == (
+                published["task"], published["style"], published["version"])
+            # ...and the reward it trained on is exactly that combination of the actors' raw rewards.
+            np.testing.assert_array_equal(c["total"], c["w_task"] * c["task"] + c["w_style"] * c["style"])
+            seen.append((published["phase"], c["w_task"], c["w_style"]))
+        assert [p for p, _, _ in seen[:2]] == ["initial", "initial"]
+        assert [(wt, ws) for _, wt, ws in seen[:2]] == [(0.5, 0.5), (0.5, 0.5)]
+        adaptive = [s for s in seen if s[0] == "adaptive"]
+        assert len(adaptive) == 7
+        # Task and style magnitudes differ, so the adaptive weights have left 0.5 / 0.5.
+        for _, wt, ws in adaptive:
+            assert abs(wt - 0.5) > 0.05 and math.isclose(wt + ws, 1.0)
+        stats = ray.get(trainer.balancer.stats.remote())
+        assert stats["reports_accepted"] == 2 * 10  # one report per actor batch, none lost
+        expected_wt = stats["ma_style"] / (stats["ma_task"] + stats["ma_style"])
+        assert stats["computed"]["task"] == pytest.approx(min(max(expected_wt, 0.2), 5.0) /
+                                                          (min(max(expected_wt, 0.2), 5.0) +
+                                                           min(max(1 - expected_wt, 0.2), 5.0)))
+        records = read_metrics(tmp_path / "run" / "metrics.jsonl")
+        assert [r["w_task"] for r in records] == [s[1] for s in seen]
+    finally:
+        trainer.close()
+
+
+def _params(trainer):
+    return {**{f"ac.{k}": v.clone() for k, v in trainer.actor_critic.state_dict().items()},
+            **{f"d.{k}": v.clone() for k, v in trainer.discriminator.state_dict().items()}}
+
+
+def test_resume_equivalence_single_actor(ray_local, tmp_path):
+    kw = dict(iterations=6, actors=1, envs_per_actor=4, horizon=16, update_interval=2, checkpoint_every=3, seed=5)
+    straight = Trainer(preset_config("default", out=str(tmp_path / "a"), **kw), tmp_path / "a", quiet=True)
+    try:
+        straight.train()
+        p_straight = _params(straight)
+    finally:
+        straight.close()
+
+    first = Trainer(preset_config("default", out=str(tmp_path / "b"), **kw), tmp_path / "b", quiet=True)
+    try:
+        first.train(until=3)
+    finally:
+        first.close()
+    resumed = Trainer(preset_config("default", out=str(tmp_path / "b"), **kw), tmp_path / "b", resume=True,
+                      quiet=True)
+    try:
+        assert resumed.step == 3
+        resumed.train()
+        p_resumed = _params(resumed)
+    finally:
+        resumed.close()
+    assert p_straight.keys() == p_resumed.keys()
+    for k in p_straight:
+        torch.testing.assert_close(p_resumed[k], p_straight[k], rtol=0, atol=0, msg=k)
+    a = read_metrics(tmp_path / "a" / "metrics.jsonl")
+    b = read_metrics(tmp_path / "b" / "metrics.jsonl")
+    assert [r["w_task"] for r in a] == [r["w_task"] for r in b]
+    assert [r["task_reward_mean"] for r in a] == [r["task_reward_mean"] for r in b]
+
+
+def test_corrupt_checkpoint_is_a_clear_error_and_never_replaces_a_good_one(ray_local, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    assert main(["train", "--iterations", "2", "--actors", "1", "--envs-per-actor", "4", "--horizon", "16",
+                 "--out", str(out)]) == 0
+    good = latest_checkpoint(out)
+    good_bytes = good.read_bytes()
+    state = load_checkpoint(good)
+
+    # A write that produces a truncated file is refused before it can take a checkpoint's name.
+    real_save = torch.save
+
+    def truncating_save(obj, f):
+        real_save(obj, f)
+        f.seek(0)
+        f.truncate(100)
+
+    monkeypatch.setattr(torch, "save", truncating_save)
+    with pytest.raises(CheckpointError):
+        save_checkpoint(out, {**state, "step": 5})
+    monkeypatch.setattr(torch, "save", real_save)
+    assert list_checkpoints(out) == [good] and good.read_bytes() == good_bytes
+    assert not [p for p in (out / "checkpoints").iterdir() if p.name != good.name]
+
+    # A corrupted latest checkpoint: --resume names the file and exits without touching anything.
+    good.write_bytes(good_bytes[: len(good_bytes) // 2])
+    metrics_before = (out / "metrics.jsonl").read_bytes()
+    assert main(["train", "--resume", "--out", str(out)]) == 2
+    with pytest.raises(CheckpointError, match=good.name):
+        load_checkpoint(good)
+    assert (out / "metrics.jsonl").read_bytes() == metrics_before
+
+
+def test_bad_config_is_rejected_at_the_entry_point(tmp_path, capsys):
+    assert main(["train", "--iterations", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "run.iterations" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
