@@ -13,8 +13,19 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
+# The main job: a short phased-AMP training run on walk (~5 min on 2 cores), then its evaluation.
+RUN_DIR ?= runs/walk-phased
+RUN_ARGS ?= --motion walk --schedule phased --iterations 800 --update-interval 10 --overlap --seed 0
 run: $(STAMP)
-	$(BIN)/phased-amp motions
+	@if [ -f $(RUN_DIR)/summary.json ]; then \
+	  echo "$(RUN_DIR) already holds a finished run: evaluating it (rm -r $(RUN_DIR) to train afresh)"; \
+	elif [ -d $(RUN_DIR)/checkpoints ]; then \
+	  $(BIN)/phased-amp train --resume --out $(RUN_DIR); \
+	else \
+	  $(BIN)/phased-amp train $(RUN_ARGS) --out $(RUN_DIR); \
+	fi
+	$(BIN)/phased-amp eval --run $(RUN_DIR) --episodes 10
+	@echo "curves: $(RUN_DIR)/curves.png   metrics: $(RUN_DIR)/metrics.jsonl   evaluation: $(RUN_DIR)/eval.json"
 
 # The monitoring tests start a real Prometheus on loopback: install Debian's package when it is missing.
 prometheus:

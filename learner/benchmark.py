@@ -27,11 +27,15 @@ from learner.storage import RolloutStorage
 OBS, ACT, AMP = 86, 28, 168
 
 
-def _fake_storage(cfg, g: torch.Generator) -> RolloutStorage:
+def _fake_storage(cfg, ac: ActorCritic, g: torch.Generator) -> RolloutStorage:
+    """A batch of the configured size whose actions and log-probs come from the policy itself, so PPO
+    sees realistic ratios (random log-probs would overflow the ratio and fill the nets with NaN)."""
     T, N = cfg.run.horizon, cfg.run.actors * cfg.run.envs_per_actor
     r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
-    return RolloutStorage.from_arrays(obs=r(T, N, OBS), actions=r(T, N, ACT), log_probs=r(T, N) - 30,
-                                      values=r(T, N), rewards=r(T, N), terminated=torch.zeros(T, N, dtype=torch.bool),
+    obs = r(T, N, OBS)
+    actions, log_probs, values = ac.act(obs, generator=g)
+    return RolloutStorage.from_arrays(obs=obs, actions=actions, log_probs=log_probs, values=values,
+                                      rewards=r(T, N), terminated=torch.zeros(T, N, dtype=torch.bool),
                                       truncated=torch.zeros(T, N, dtype=torch.bool), final_values=r(T, N),
                                       last_values=r(N))
 
@@ -42,7 +46,7 @@ def _update_rate(cfg, seconds: float) -> tuple[float, int, int]:
     ac = ActorCritic(OBS, ACT, net.policy_hidden, net.activation, net.init_log_std)
     disc = Discriminator(AMP, net.disc_hidden, net.activation)
     ppo, amp = PPO(ac, cfg.ppo), AMPDiscriminatorTrainer(disc, cfg.amp)
-    storage = _fake_storage(cfg, g)
+    storage = _fake_storage(cfg, ac, g)
     B = storage.num_steps * storage.num_envs
     agent, demo = torch.randn(B, AMP, generator=g), torch.randn(B, AMP, generator=g)
     samples, start = 0, time.perf_counter()

@@ -32,7 +32,11 @@ class NetworkConfig:
     policy_hidden: tuple[int, ...] = (256, 256)
     disc_hidden: tuple[int, ...] = (256, 256)
     activation: str = "relu"
-    init_log_std: float = -1.0
+    # AMP (IsaacGymEnvs) samples with a fixed, small std: exp(-2.9) = 0.055 of the normalised PD target
+    # range. A large learnable std (e.g. exp(-1) = 0.37) makes the motion so jittery that the
+    # discriminator separates it at once and the style reward carries no signal (measured, README).
+    init_log_std: float = -2.9
+    learn_std: bool = False
 
     def __post_init__(self):
         self.policy_hidden = tuple(self.policy_hidden)
@@ -43,6 +47,8 @@ class NetworkConfig:
                 raise ConfigError(f"network.{name} = {sizes!r}: expected positive integer layer sizes")
         if self.activation not in ("relu", "elu", "tanh", "silu"):
             raise ConfigError(f"network.activation = {self.activation!r}: expected relu, elu, tanh or silu")
+        if not isinstance(self.learn_std, bool):
+            raise ConfigError(f"network.learn_std = {self.learn_std!r}: expected true or false")
         if not math.isfinite(self.init_log_std):
             raise ConfigError(f"network.init_log_std = {self.init_log_std!r}: expected a finite number")
 

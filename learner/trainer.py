@@ -104,7 +104,7 @@ class Trainer:
         self.obs_size, self.action_size, self.amp_obs_size = sizes
         net = config.network
         self.actor_critic = ActorCritic(self.obs_size, self.action_size, net.policy_hidden, net.activation,
-                                        net.init_log_std)
+                                        net.init_log_std, learn_std=net.learn_std)
         self.discriminator = Discriminator(self.amp_obs_size, net.disc_hidden, net.activation)
         self.ppo = PPO(self.actor_critic, config.ppo)
         self.amp = AMPDiscriminatorTrainer(self.discriminator, config.amp)

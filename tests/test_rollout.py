@@ -1,0 +1,112 @@
+"""Rollout actors on a real local Ray: batch shapes and versions, reports to the balancer, determinism,
+and broadcasts that are rejected whole."""
+import numpy as np
+import pytest
+import ray
+
+from actors.env_config import EnvConfig
+from actors.messages import encode_broadcast, make_codec
+from actors.networks import ActorCritic, Discriminator
+from actors.normalizer import RunningNormalizer
+from actors.rollout import RolloutActor, RolloutWorker
+from balancer import BalancerConfig
+from balancer.service import start_balancer
+from balancer.wire import WireError
+
+HIDDEN = (32, 32)
+ENV = EnvConfig().to_dict()
+
+
+def _broadcast(codec, sizes, version=1, weights_version=1, seed=0):
+    import torch
+
+    torch.manual_seed(seed)
+    policy = ActorCritic(sizes["obs"], sizes["action"], HIDDEN)
+    disc = Discriminator(sizes["amp_obs"], HIDDEN)
+    return encode_broadcast(codec, policy=policy, disc=disc,
+                            obs_norm_state=RunningNormalizer(sizes["obs"]).state_dict(),
+                            amp_norm_state=RunningNormalizer(sizes["amp_obs"]).state_dict(),
+                            policy_version=version, disc_version=version + 100,
+                            weights_version=weights_version, w_task=0.5, w_style=0.5)
+
+
+def _worker(seed=0, **kw):
+    return RolloutWorker("w", ENV, num_envs=3, horizon=8, seed=seed, policy_hidden=HIDDEN, disc_hidden=HIDDEN, **kw)
+
+
+def test_two_actors_batches_versions_and_reports(ray_local):
+    name = "rollout-test-balancer"
+    balancer = start_balancer(BalancerConfig(schedule="ema", total_steps=10, update_interval=1), name=name)
+    actors = [RolloutActor.remote(f"a{i}", ENV, num_envs=4, horizon=16, seed=i, policy_hidden=HIDDEN,
+                                  disc_hidden=HIDDEN, balancer_name=name) for i in range(2)]
+    try:
+        sizes = ray.get(actors[0].sizes.remote())
+        assert (sizes["obs"], sizes["action"], sizes["amp_obs"]) == (86, 28, 168)
+        codec = make_codec()
+        ref = ray.put(_broadcast(codec, sizes, version=7, weights_version=3))
+        results = ray.get([a.sample.remote(ref) for a in actors])
+        assert [ray.get(ack) for _, ack in results] == ["accepted", "accepted"]
+        batches = [codec.decode(data, expect="trajectory") for data, _ in results]
+        for i, b in enumerate(batches):
+            assert b["actor_id"] == f"a{i}" and b["seq"] == 1
+            assert (b["policy_version"], b["disc_version"], b["weights_version"]) == (7, 107, 3)
+            assert b["obs"].shape == (16, 4, 86) and b["actions"].shape == (16, 4, 28)
+            assert b["amp_obs"].shape == (16, 4, 168) and b["last_values"].shape == (4,)
+            for key in ("log_probs", "values", "task_rewards", "style_rewards", "terminated", "truncated"):
+                assert b[key].shape == (16, 4), key
+            # What the actor reported is the batch's own raw magnitudes.
+            assert b["task_abs_mean"] == pytest.approx(float(np.abs(b["task_rewards"]).mean()))
+            assert b["style_abs_mean"] == pytest.approx(float(np.abs(b["style_rewards"]).mean()))
+        # The two actors' envs differ (different seeds), and the balancer saw both reports.
+        assert not np.array_equal(batches[0]["obs"], batches[1]["obs"])
+        stats = ray.get(balancer.stats.remote())
+        assert stats["reports_accepted"] == 2 and stats["actors_seen"] == 2
+        first, second = sorted(batches, key=lambda b: b["actor_id"])
+        # EMA over two reports in either order: alpha * first + (1 - alpha) * second or the reverse.
+        candidates = [0.9 * x["task_abs_mean"] + 0.1 * y["task_abs_mean"] for x, y in ((first, second), (second, first))]
+        assert min(abs(stats["ma_task"] - c) for c in candidates) < 1e-6
+    finally:
+        for a in actors:
+            ray.kill(a)
+        ray.kill(balancer)
+
+
+def test_same_seed_same_batch_and_state_round_trip():
+    a, b = _worker(seed=4), _worker(seed=4)
+    codec = make_codec()
+    data = _broadcast(codec, a.sizes())
+    batch_a, _ = a.sample(data)
+    batch_b, _ = b.sample(data)
+    assert batch_a.split(b"sample_seconds")[0] == batch_b.split(b"sample_seconds")[0]
+    da, db = codec.decode(batch_a), codec.decode(batch_b)
+    for key in ("obs", "actions", "log_probs", "task_rewards", "style_rewards", "amp_obs"):
+        np.testing.assert_array_equal(da[key], db[key])
+    # A worker restored from another's state continues identically.
+    state = a.get_state()
+    c = _worker(seed=99)
+    c.set_state(state)
+    na, nc = codec.decode(a.sample(data)[0]), codec.decode(c.sample(data)[0])
+    for key in ("obs", "actions", "task_rewards", "style_rewards"):
+        np.testing.assert_array_equal(na[key], nc[key])
+    assert na["seq"] == nc["seq"] == 2
+    assert not np.array_equal(na["obs"], codec.decode(_worker(seed=5).sample(data)[0])["obs"])
+
+
+def test_bad_broadcast_is_rejected_whole():
+    w = _worker()
+    codec = make_codec()
+    good = _broadcast(codec, w.sizes(), version=1)
+    w.load_broadcast(good)
+    before = {k: v.clone() for k, v in w.policy.state_dict().items()}
+    with pytest.raises(WireError):
+        w.load_broadcast(good[: len(good) // 2])        # truncated
+    with pytest.raises(WireError):
+        w.load_broadcast(b"\x93garbage")                 # not a message
+    other = RolloutWorker("x", ENV, num_envs=1, horizon=2, policy_hidden=(16,), disc_hidden=(16,))
+    wrong_shapes = _broadcast(codec, w.sizes(), version=2)
+    with pytest.raises(ValueError):
+        other.load_broadcast(wrong_shapes)               # policy of another size: nothing loaded
+    assert other.versions == (-1, -1, -1)
+    for k, v in w.policy.state_dict().items():
+        assert (v == before[k]).all()
+    assert w.versions == (1, 101, 1)
