@@ -15,7 +15,7 @@ venv: $(STAMP)
 
 # The main job: a short phased-AMP training run on walk (~5 min on 2 cores), then its evaluation.
 RUN_DIR ?= runs/walk-phased
-RUN_ARGS ?= --motion walk --schedule phased --iterations 800 --update-interval 10 --overlap --seed 0
+RUN_ARGS ?= --motion walk --schedule phased --iterations 1200 --update-interval 10 --overlap --seed 0
 run: $(STAMP)
 	@if [ -f $(RUN_DIR)/summary.json ]; then \
 	  echo "$(RUN_DIR) already holds a finished run: evaluating it (rm -r $(RUN_DIR) to train afresh)"; \

@@ -5,8 +5,9 @@
 - ``learner_bare_samples_per_s``: the same number of forward/backward/Adam passes over the same network
   sizes, with nothing else (no losses beyond a mean, no GAE, no penalty), on the same threads;
 - ``learner_update_efficiency`` = update / bare (target >= 0.7);
-- ``train_env_steps_per_s``: the whole system (`Trainer`, overlap on, 2 actors) in env steps per second,
-  next to ``sampling_only_env_steps_per_s`` (the same 2 actors sampling with nothing else running), and
+- ``train_env_steps_per_s``: the whole system (`Trainer`, default preset: 1 actor x 32 envs, a one-thread
+  learner, overlap on) in env steps per second, next to ``sampling_only_env_steps_per_s`` (the same actor
+  sampling with nothing else running), and
   ``train_keeps_fraction`` = train / sampling-only (target >= 0.6).
 """
 from __future__ import annotations

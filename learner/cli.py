@@ -70,7 +70,7 @@ def _train_config(args: argparse.Namespace):
         "motion": args.motion, "iterations": args.iterations, "actors": args.actors,
         "envs_per_actor": args.envs_per_actor, "horizon": args.horizon, "seed": args.seed,
         "out": str(run_dir), "address": args.address, "metrics_port": args.metrics_port,
-        "overlap": args.overlap, "schedule": args.schedule, "alpha": args.alpha,
+        "overlap": args.overlap, "learner_threads": args.learner_threads, "schedule": args.schedule, "alpha": args.alpha,
         "update_interval": args.update_interval}.items() if v is not None}
     config = preset_config(args.preset, **overrides)
     if args.style_form:
@@ -153,8 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--alpha", type=float, default=None, help="EMA factor of the balancer (default 0.9)")
     p.add_argument("--update-interval", type=int, default=None, help="learner steps between weight refreshes (default 100)")
     p.add_argument("--iterations", type=int, default=None, help="learner steps (PPO iterations; default 300)")
-    p.add_argument("--actors", type=int, default=None, help="rollout actors (default 2)")
-    p.add_argument("--envs-per-actor", type=int, default=None, help="environments per actor (default 16)")
+    p.add_argument("--actors", type=int, default=None, help="rollout actors, one CPU each (default 1)")
+    p.add_argument("--envs-per-actor", type=int, default=None, help="environments per actor (default 32)")
+    p.add_argument("--learner-threads", type=int, default=None, help="torch threads of the learner (default 1)")
     p.add_argument("--horizon", type=int, default=None, help="control steps per actor batch (default 32)")
     p.add_argument("--preset", choices=("default", "paper"), default="default")
     p.add_argument("--style-form", choices=("lsgan", "bce"), default=None, help="style reward form (default lsgan)")

@@ -58,8 +58,11 @@ class RunConfig:
     """What to run and where: sizes of the distributed sampling, counters, output and cluster."""
     motion: str = "walk"
     iterations: int = 300
-    actors: int = 2
-    envs_per_actor: int = 16
+    # Sized for a 2-core machine (measured, README "Presets"): one actor with 32 envs on one core and a
+    # one-thread learner on the other beat two actors sharing both cores with the learner (5.7k vs
+    # 4.4k env steps/s with overlap). On more cores, raise --actors.
+    actors: int = 1
+    envs_per_actor: int = 32
     horizon: int = 32
     seed: int = 0
     out: str = "runs/walk-phased"
@@ -67,7 +70,7 @@ class RunConfig:
     metrics_port: int | None = None
     overlap: bool = False
     checkpoint_every: int = 25
-    learner_threads: int = 2
+    learner_threads: int = 1
     status_every: int = 1
 
     def __post_init__(self):

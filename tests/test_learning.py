@@ -2,10 +2,11 @@
 
 Both policies are scored by the same judge (the trained run's discriminator and normalisers) on the
 same evaluation episodes (deterministic mean actions, fixed seed). Measured on this 2-core machine
-(`pytest -s tests/test_learning.py`, 77 s): after 300 learner steps (307k env steps) the mean episode
-length went from 20.7 control steps (untrained) to 32.5 and the style reward from 0.013 to 0.188. The
-test asks for under half of each gain (+5 steps, +0.03), so seed-to-seed spread does not make it flaky
-while a broken learner (no gain at all) still fails it.
+(`pytest -s tests/test_learning.py`, ~60 s; default preset: 1 actor x 32 envs, overlap on): after 300
+learner steps (307k env steps) the mean episode length went from 20.8 control steps (untrained) to
+30.1 (32.5 in an earlier 2-actor run) and the style reward from 0.022 to 0.205. The test asks for
+under half of each gain (+5 steps, +0.03), so run-to-run spread does not make it flaky while a learner
+that learns nothing still fails it.
 """
 import pytest
 
