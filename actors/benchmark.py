@@ -28,7 +28,7 @@ from actors.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor, RolloutWorker
 from actors.benchmark_physics import run_benchmark as physics_benchmark
 
-NUM_ENVS = 16
+NUM_ENVS = 32  # the default preset's envs per actor
 HORIZON = 32
 HIDDEN = (256, 256)
 
@@ -60,12 +60,13 @@ def _network_seconds_per_step(sizes: dict, seconds: float) -> float:
     return (time.perf_counter() - start) / (reps * HORIZON)
 
 
-def _actors_rate(broadcast_ref, actors: list, seconds: float) -> float:
+def _actors_rate(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS) -> float:
+    """Env steps per second of ``actors`` sampling side by side (``steps_per_call`` per actor and call)."""
     ray.get([a.sample.remote(broadcast_ref) for a in actors])  # warm-up
     steps, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         ray.get([a.sample.remote(broadcast_ref) for a in actors])
-        steps += len(actors) * HORIZON * NUM_ENVS
+        steps += len(actors) * steps_per_call
     return steps / (time.perf_counter() - start)
 
 

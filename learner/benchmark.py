@@ -112,7 +112,8 @@ def _system_rates(seconds: float) -> tuple[float, float]:
             weights = ray.get(trainer.balancer.step.remote(trainer.step))
             from balancer.messages import decode_weights
             ref = trainer._broadcast(decode_weights(weights))
-            sample_rate = _actors_rate(ref, trainer.actors, seconds * 2)
+            steps_per_call = cfg.run.horizon * cfg.run.envs_per_actor
+            sample_rate = _actors_rate(ref, trainer.actors, seconds * 2, steps_per_call)
         finally:
             trainer.close()
     return train_rate, sample_rate
