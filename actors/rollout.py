@@ -68,6 +68,10 @@ class RolloutWorker:
             self._balancer = ray.get_actor(self._balancer_name, namespace=self._balancer_namespace)
         return self._balancer
 
+    def reset_balancer(self) -> None:
+        """Forget the cached balancer handle (the learner restarted the service under the same name)."""
+        self._balancer = None
+
     def load_broadcast(self, data: bytes) -> tuple[int, int, int]:
         """Decode and apply a broadcast; nothing is applied unless all of it is valid."""
         msg = self.codec.decode(data, expect="broadcast")

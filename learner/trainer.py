@@ -31,7 +31,7 @@ from actors.messages import encode_broadcast, make_codec
 from actors.networks import ActorCritic, Discriminator
 from actors.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor
-from balancer.messages import decode_weights
+from balancer.messages import RewardReport, decode_weights, encode_report
 from balancer.service import start_balancer
 from learner.amp import AMPDiscriminatorTrainer
 from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
@@ -117,10 +117,13 @@ class Trainer:
         self.last_combination: dict[str, Any] = {}
 
         balancer_name = f"phased-amp-balancer-{os.getpid()}-{id(self)}"
-        metrics_port = None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1)
-        self.balancer = start_balancer(config.balancer, name=balancer_name, namespace=self.namespace,
-                                       metrics_port=metrics_port,
-                                       state=resume_state["balancer"] if resume_state else None)
+        self._balancer_name = balancer_name
+        self._balancer_metrics_port = None if rc.metrics_port is None else (
+            0 if rc.metrics_port == 0 else rc.metrics_port + 1)
+        self._balancer_state = resume_state["balancer"] if resume_state else None
+        self.balancer_restarts = 0
+        self._journal: list[tuple[str, Any]] = []  # balancer calls since _balancer_state was taken
+        self.balancer = self._start_balancer()
         self.actors = [
             RolloutActor.options(name=f"{balancer_name}-actor-{i}", namespace=self.namespace).remote(
                 actor_id=f"actor-{i}", env_config=config.env.to_dict(), num_envs=rc.envs_per_actor,
@@ -159,10 +162,47 @@ class Trainer:
     def _submit(self, broadcast_ref) -> list:
         return [actor.sample.remote(broadcast_ref) for actor in self.actors]
 
+    def _start_balancer(self):
+        return start_balancer(self.config.balancer, name=self._balancer_name, namespace=self.namespace,
+                              metrics_port=self._balancer_metrics_port, state=self._balancer_state)
+
+    def _restart_balancer(self, why: Exception) -> None:
+        """The balancer actor died: start it again from the state it had after the last learner step
+        and point the actors at the new one. Reports are deduplicated, so re-sending is safe."""
+        self.balancer_restarts += 1
+        print(f"balancer service lost ({type(why).__name__}); restarting it from step {self.step}'s state",
+              flush=True)
+        try:
+            ray.kill(self.balancer)
+        except Exception:  # already gone
+            pass
+        self.balancer = self._start_balancer()
+        ray.get([a.reset_balancer.remote() for a in self.actors])
+        for method, arg in self._journal:  # what the lost balancer had been told since the state was taken
+            ray.get(getattr(self.balancer, method).remote(arg))
+
+    def _balancer_get(self, method: str, *args):
+        try:
+            return ray.get(getattr(self.balancer, method).remote(*args))
+        except ray.exceptions.RayActorError as exc:
+            self._restart_balancer(exc)
+            return ray.get(getattr(self.balancer, method).remote(*args))
+
     def _collect(self, pending: list) -> list[dict]:
         results = ray.get(pending)
-        ray.get([ack for _, ack in results if ack is not None])  # reports applied before the next step
-        return [self.codec.decode(data, expect="trajectory") for data, _ in results]
+        batches = [self.codec.decode(data, expect="trajectory") for data, _ in results]
+        # The actors' reports, as they sent them (same actor id and seq), kept so that a restarted
+        # balancer can be told again; its deduplication applies each at most once.
+        reports = [encode_report(RewardReport(
+            actor_id=b["actor_id"], seq=b["seq"], task=b["task_abs_mean"], style=b["style_abs_mean"],
+            count=b["task_rewards"].size, weights_version=b["weights_version"])) for b in batches]
+        try:
+            ray.get([ack for _, ack in results if ack is not None])  # reports applied before the next step
+        except ray.exceptions.RayActorError as exc:
+            self._restart_balancer(exc)
+            ray.get([self.balancer.report.remote(r) for r in reports])
+        self._journal.extend(("report", r) for r in reports)
+        return batches
 
     # ------------------------------------------------------------------ one learner step
     def _learn(self, batches: list[dict], weights) -> dict[str, float]:
@@ -221,7 +261,8 @@ class Trainer:
         last = None
         while self.step < until:
             t0 = time.perf_counter()
-            weights = decode_weights(ray.get(self.balancer.step.remote(self.step)))
+            weights = decode_weights(self._balancer_get("step", self.step))
+            self._journal.append(("step", self.step))
             if pending is None:
                 pending = self._submit(self._broadcast(weights))
             batches = self._collect(pending)
@@ -232,13 +273,15 @@ class Trainer:
             stats = self._learn(batches, weights)
             n = sum(b["task_rewards"].size for b in batches)
             self.env_steps += n
-            bal = ray.get(self.balancer.stats.remote())
+            bal = self._balancer_get("stats")
+            self._balancer_state = self._balancer_get("state_dict")
+            self._journal = []
             dt = time.perf_counter() - t0
             record = {"step": self.step, "env_steps": self.env_steps, "w_task": weights.task,
                       "w_style": weights.style, "weights_version": weights.version, "phase": weights.phase,
                       "ma_task": bal["ma_task"], "ma_style": bal["ma_style"],
                       "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
-                      "iteration_seconds": dt,
+                      "iteration_seconds": dt, "balancer_restarts": self.balancer_restarts,
                       "sample_seconds": max(b["sample_seconds"] for b in batches), **stats}
             self.metrics.log(record)
             last = record
@@ -269,7 +312,7 @@ class Trainer:
             "ppo": self.ppo.state_dict(), "amp": _to_torch_tree(self.amp.state_dict()),
             "obs_norm": _to_torch_tree(self.obs_norm.state_dict()),
             "amp_norm": _to_torch_tree(self.amp_norm.state_dict()),
-            "balancer": ray.get(self.balancer.state_dict.remote()),
+            "balancer": self._balancer_get("state_dict"),
             "actors": _to_torch_tree(actor_states),
             "rng": {"numpy": self.rng.bit_generator.state, "torch": self.generator.get_state()},
             "config": self.config.to_dict(),

@@ -156,3 +156,35 @@ def test_bad_config_is_rejected_at_the_entry_point(tmp_path, capsys):
     assert main(["train", "--iterations", "0", "--out", str(tmp_path / "x")]) == 2
     assert "run.iterations" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_balancer_killed_mid_run_is_restarted_with_its_state(ray_local, tmp_path):
+    kw = dict(iterations=8, actors=1, envs_per_actor=4, horizon=16, update_interval=1, checkpoint_every=100, seed=2)
+    straight = Trainer(preset_config("default", out=str(tmp_path / "a"), **kw), tmp_path / "a", quiet=True)
+    try:
+        straight.train()
+    finally:
+        straight.close()
+    crashed = Trainer(preset_config("default", out=str(tmp_path / "b"), **kw), tmp_path / "b", quiet=True)
+    try:
+        crashed.train(until=3)
+        ray.kill(crashed.balancer, no_restart=True)   # between steps
+        crashed.train(until=5)
+        # ...and while a batch is being sampled: its report goes to a dead balancer and is re-sent.
+        submit = crashed._submit
+
+        def submit_then_kill(ref):
+            pending = submit(ref)
+            crashed._submit = submit
+            ray.kill(crashed.balancer, no_restart=True)
+            return pending
+
+        crashed._submit = submit_then_kill
+        crashed.train()
+        assert crashed.balancer_restarts == 2
+    finally:
+        crashed.close()
+    a = read_metrics(tmp_path / "a" / "metrics.jsonl")
+    b = read_metrics(tmp_path / "b" / "metrics.jsonl")
+    for key in ("w_task", "w_style", "weights_version", "ma_task", "ma_style"):
+        assert [r[key] for r in a] == [r[key] for r in b], key
