@@ -190,6 +190,15 @@ def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:
     """
     if name not in PRESETS:
         raise ConfigError(f"preset = {name!r}: expected one of {PRESETS}")
+    try:
+        return _preset(name, **run_overrides)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:  # a section's own validation (EnvConfig, BalancerConfig, ...)
+        raise ConfigError(str(exc)) from exc
+
+
+def _preset(name: str, **run_overrides: Any) -> TrainConfig:
     schedule = run_overrides.pop("schedule", "phased")
     alpha = run_overrides.pop("alpha", 0.9)
     update_interval = run_overrides.pop("update_interval", 100)

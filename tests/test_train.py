@@ -155,6 +155,10 @@ def test_corrupt_checkpoint_is_a_clear_error_and_never_replaces_a_good_one(ray_l
 def test_bad_config_is_rejected_at_the_entry_point(tmp_path, capsys):
     assert main(["train", "--iterations", "0", "--out", str(tmp_path / "x")]) == 2
     assert "run.iterations" in capsys.readouterr().err
+    assert main(["train", "--alpha", "1.5", "--out", str(tmp_path / "x")]) == 2
+    assert "alpha=1.5" in capsys.readouterr().err
+    assert main(["train", "--update-interval", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "update_interval" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 
