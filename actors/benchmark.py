@@ -85,7 +85,8 @@ def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
     started = not ray.is_initialized()
     if started:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+                 configure_logging=False)
     try:
         ref = ray.put(data)
         make = lambda i: RolloutActor.remote(f"bench-{i}", env_config, num_envs=NUM_ENVS,  # noqa: E731

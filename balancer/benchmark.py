@@ -128,7 +128,7 @@ def run_benchmark(seconds: float = 2.0, batch_transitions: int = BATCH_TRANSITIO
     started = not ray.is_initialized()
     if started:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     name = f"phased-amp-balancer-bench-{uuid.uuid4().hex[:8]}"
     namespace = ray.get_runtime_context().namespace
     config = BalancerConfig(schedule="ema", update_interval=10, total_steps=10 * (refreshes + 2))

@@ -90,7 +90,9 @@ class Trainer:
             if rc.address:
                 ray.init(address=rc.address, log_to_driver=True)
             else:
-                ray.init(num_cpus=max(2, rc.actors), include_dashboard=False, log_to_driver=True,
+                # address="local": always a fresh single-node Ray of our own, even where a `ray start`
+                # cluster runs on this machine (joining one is what --address is for).
+                ray.init(address="local", num_cpus=max(2, rc.actors), include_dashboard=False, log_to_driver=True,
                          configure_logging=False)
             self._owns_ray = True
         else:

@@ -1,0 +1,38 @@
+"""`phased-amp train --address` joins a Ray cluster that is already running (a head started with
+`ray start --head`, as `ray up` does), instead of starting its own local Ray."""
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+def test_train_joins_a_running_cluster(tmp_path, free_port):
+    port, agent_port = free_port(), free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    head = subprocess.Popen(
+        [str(BIN / "ray"), "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=2",
+         "--include-dashboard=false", f"--dashboard-agent-listen-port={agent_port}", "--disable-usage-stats",
+         "--block"], stdout=open(tmp_path / "head.log", "wb"), stderr=subprocess.STDOUT, env=env)
+    try:
+        out = tmp_path / "run"
+        deadline = time.monotonic() + 60
+        while True:  # the head takes a few seconds to accept drivers
+            proc = subprocess.run(
+                [str(BIN / "phased-amp"), "train", "--address", f"127.0.0.1:{port}", "--iterations", "2",
+                 "--envs-per-actor", "4", "--horizon", "16", "--out", str(out)],
+                capture_output=True, text=True, timeout=240, env=env)
+            if proc.returncode == 0 or time.monotonic() > deadline or (out / "metrics.jsonl").exists():
+                break
+            time.sleep(2)
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+        records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+        assert [r["step"] for r in records] == [0, 1]
+        assert (out / "summary.json").is_file()
+        assert head.poll() is None  # the cluster outlives the training driver
+    finally:
+        head.terminate()
+        head.wait(timeout=60)
