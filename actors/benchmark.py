@@ -10,7 +10,10 @@ Everything is measured in one run, side by side, on this machine:
 - ``actor_control_steps_per_s``: one real Ray rollout actor, everything included (envs, observation
   building, networks, msgpack encoding, reward report, Ray round trip), measured from the driver;
 - ``actor_efficiency`` = actor / limit (target >= 0.8), ``scaling_2_actors`` = 2 actors' total / 1 actor's
-  (target >= 1.8 on 2 cores).
+  (target >= 1.8 on 2 cores);
+- ``actor_efficiency_same_states``: the same ratio with the limit built from the MuJoCo time the actor
+  itself reports (``physics_seconds`` of its batches: the states it really steps) instead of the raw
+  benchmark's, which tells physics cost from overhead.
 """
 from __future__ import annotations
 
@@ -60,13 +63,18 @@ def _network_seconds_per_step(sizes: dict, seconds: float) -> float:
     return (time.perf_counter() - start) / (reps * HORIZON)
 
 
-def _actors_rate(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS) -> float:
-    """Env steps per second of ``actors`` sampling side by side (``steps_per_call`` per actor and call)."""
+def _actors_rate(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS,
+                 physics: list | None = None) -> float:
+    """Env steps per second of ``actors`` sampling side by side (``steps_per_call`` per actor and call).
+    With ``physics`` (a list), the MuJoCo stepping seconds the actors report are appended to it."""
     ray.get([a.sample.remote(broadcast_ref) for a in actors])  # warm-up
+    codec = make_codec() if physics is not None else None
     steps, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
-        ray.get([a.sample.remote(broadcast_ref) for a in actors])
+        results = ray.get([a.sample.remote(broadcast_ref) for a in actors])
         steps += len(actors) * steps_per_call
+        if codec is not None:
+            physics.extend(codec.decode(data)["physics_seconds"] for data, _ in results)
     return steps / (time.perf_counter() - start)
 
 
@@ -92,7 +100,8 @@ def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
         make = lambda i: RolloutActor.remote(f"bench-{i}", env_config, num_envs=NUM_ENVS,  # noqa: E731
                                              horizon=HORIZON, seed=i, policy_hidden=HIDDEN, disc_hidden=HIDDEN)
         actors = [make(0), make(1)]
-        one = _actors_rate(ref, actors[:1], seconds * 2)
+        physics_in_actor: list[float] = []
+        one = _actors_rate(ref, actors[:1], seconds * 2, physics=physics_in_actor)
         two = _actors_rate(ref, actors, seconds * 2)
         for a in actors:
             ray.kill(a)
@@ -107,5 +116,10 @@ def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
         "actor_control_steps_per_s": one,
         "actors2_control_steps_per_s": two,
         "actor_efficiency": one / limit,
+        # The same ratio with the physics time the actor itself spent stepping MuJoCo (its own states:
+        # a falling, contact-heavy character costs more per mj_step than the raw benchmark's states).
+        "actor_physics_ms_per_control_step": 1e3 * sum(physics_in_actor) / (len(physics_in_actor) * HORIZON),
+        "actor_efficiency_same_states": one * (sum(physics_in_actor) / (len(physics_in_actor) * HORIZON * NUM_ENVS)
+                                               + net_s / NUM_ENVS),
         "scaling_2_actors": two / one,
     }

@@ -46,6 +46,7 @@ TRAJECTORY_SCHEMA = MessageSchema("trajectory", {
     "style_abs_mean": Scalar(float, finite=True),
     "episodes": StrFloatMap(finite=True),
     "sample_seconds": Scalar(float, finite=True),
+    "physics_seconds": Scalar(float, finite=True),
 })
 
 

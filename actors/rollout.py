@@ -112,6 +112,7 @@ class RolloutWorker:
     def sample(self, broadcast: bytes) -> tuple[bytes, Any]:
         """Roll out ``horizon`` steps of every env; returns (encoded trajectory, balancer ack ref or None)."""
         start = time.perf_counter()
+        physics_before = self.env.batch.physics_seconds
         policy_version, disc_version, weights_version = self.load_broadcast(broadcast)
         T, N = self.horizon, self.env.num_envs
         obs_buf = np.empty((T, N, self.obs_size), np.float32)
@@ -178,6 +179,7 @@ class RolloutWorker:
             "terminated": term_buf, "truncated": trunc_buf, "final_values": final_values,
             "last_values": last_values, "task_abs_mean": task_abs, "style_abs_mean": style_abs,
             "episodes": episodes, "sample_seconds": time.perf_counter() - start,
+            "physics_seconds": self.env.batch.physics_seconds - physics_before,
         }
         return self.codec.encode("trajectory", payload), ack
 
