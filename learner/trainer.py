@@ -34,34 +34,12 @@ from actors.rollout import RolloutActor
 from balancer.messages import RewardReport, decode_weights, encode_report
 from balancer.service import start_balancer
 from learner.amp import AMPDiscriminatorTrainer
-from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
+from learner.checkpoint import (CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint,
+                                to_numpy_tree, to_torch_tree)
 from learner.config import TrainConfig
 from learner.monitoring import RunMetrics, read_metrics
 from learner.ppo import PPO
 from learner.storage import RolloutStorage
-
-
-def _to_torch_tree(obj: Any) -> Any:
-    """numpy arrays -> tensors (so checkpoints load with ``weights_only=True``)."""
-    if isinstance(obj, np.ndarray):
-        return torch.from_numpy(np.array(obj, order="C"))  # a writable copy
-    if isinstance(obj, dict):
-        return {k: _to_torch_tree(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_to_torch_tree(v) for v in obj)
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
-def _to_numpy_tree(obj: Any) -> Any:
-    if isinstance(obj, torch.Tensor):
-        return obj.numpy()
-    if isinstance(obj, dict):
-        return {k: _to_numpy_tree(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_to_numpy_tree(v) for v in obj)
-    return obj
 
 
 class Trainer:
@@ -311,11 +289,11 @@ class Trainer:
         actor_states = ray.get([a.get_state.remote() for a in self.actors])
         state = {
             "step": self.step, "env_steps": self.env_steps, "policy_version": self.policy_version,
-            "ppo": self.ppo.state_dict(), "amp": _to_torch_tree(self.amp.state_dict()),
-            "obs_norm": _to_torch_tree(self.obs_norm.state_dict()),
-            "amp_norm": _to_torch_tree(self.amp_norm.state_dict()),
+            "ppo": self.ppo.state_dict(), "amp": to_torch_tree(self.amp.state_dict()),
+            "obs_norm": to_torch_tree(self.obs_norm.state_dict()),
+            "amp_norm": to_torch_tree(self.amp_norm.state_dict()),
             "balancer": self._balancer_get("state_dict"),
-            "actors": _to_torch_tree(actor_states),
+            "actors": to_torch_tree(actor_states),
             "rng": {"numpy": self.rng.bit_generator.state, "torch": self.generator.get_state()},
             "config": self.config.to_dict(),
         }
@@ -326,13 +304,13 @@ class Trainer:
             self.ppo.load_state_dict(state["ppo"])
             amp_state = dict(state["amp"])
             if "replay" in amp_state:
-                amp_state["replay"] = _to_numpy_tree(amp_state["replay"])
+                amp_state["replay"] = to_numpy_tree(amp_state["replay"])
             self.amp.load_state_dict(amp_state)
-            self.obs_norm.load_state_dict(_to_numpy_tree(state["obs_norm"]))
-            self.amp_norm.load_state_dict(_to_numpy_tree(state["amp_norm"]))
+            self.obs_norm.load_state_dict(to_numpy_tree(state["obs_norm"]))
+            self.amp_norm.load_state_dict(to_numpy_tree(state["amp_norm"]))
             self.rng.bit_generator.state = state["rng"]["numpy"]
             self.generator.set_state(state["rng"]["torch"])
-            actor_states = _to_numpy_tree(state["actors"])
+            actor_states = to_numpy_tree(state["actors"])
         except (KeyError, ValueError, RuntimeError, TypeError) as exc:
             raise CheckpointError(f"{self.run_dir}: checkpoint does not fit this run: {exc}") from exc
         if len(actor_states) != len(self.actors):

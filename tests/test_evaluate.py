@@ -12,7 +12,7 @@ from actors.env_config import EnvConfig
 from actors.networks import ActorCritic, Discriminator, style_reward
 from actors.normalizer import RunningNormalizer
 from learner.amp import AMPDiscriminatorTrainer
-from learner.checkpoint import CheckpointError, save_checkpoint
+from learner.checkpoint import CheckpointError, save_checkpoint, to_torch_tree
 from learner.config import NetworkConfig, preset_config
 from learner.evaluate import evaluate_policy, evaluate_run, load_run, untrained_policy
 from learner.pose_error import PoseErrorMetric, quat_angle
@@ -201,19 +201,6 @@ def _write_run(tmp_path, episode_seconds=0.3):
     return config
 
 
-def _tensors(obj):
-    """numpy arrays -> tensors, recursively (as the trainer does, for weights_only loading)."""
-    if isinstance(obj, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(obj))
-    if isinstance(obj, dict):
-        return {k: _tensors(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_tensors(v) for v in obj)
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def test_evaluate_run_end_to_end(tmp_path):
     config = _write_run(tmp_path)
     env = HumanoidEnv(config.env)
@@ -228,8 +215,8 @@ def test_evaluate_run_end_to_end(tmp_path):
     save_checkpoint(tmp_path, {
         "step": 4, "env_steps": 32, "policy_version": 4,
         "ppo": PPO(ac, config.ppo).state_dict(),
-        "amp": _tensors(AMPDiscriminatorTrainer(disc, config.amp).state_dict()),
-        "obs_norm": _tensors(obs_norm.state_dict()), "amp_norm": _tensors(amp_norm.state_dict()),
+        "amp": to_torch_tree(AMPDiscriminatorTrainer(disc, config.amp).state_dict()),
+        "obs_norm": to_torch_tree(obs_norm.state_dict()), "amp_norm": to_torch_tree(amp_norm.state_dict()),
         "balancer": {}, "actors": [], "rng": {}, "config": config.to_dict()})
 
     result = evaluate_run(tmp_path, episodes=2, seed=1)
@@ -280,7 +267,7 @@ def test_checkpoint_that_does_not_fit_the_config(tmp_path):
     env = HumanoidEnv(config.env)
     ac = ActorCritic(env.observation_size, env.action_size, (16,))  # config says (32, 32)
     disc = Discriminator(env.amp_obs_size, SMALL_NET.disc_hidden)
-    norm = lambda n: _tensors(RunningNormalizer(n).state_dict())  # noqa: E731
+    norm = lambda n: to_torch_tree(RunningNormalizer(n).state_dict())  # noqa: E731
     save_checkpoint(tmp_path, {
         "step": 1, "env_steps": 8, "policy_version": 1, "ppo": {"actor_critic": ac.state_dict()},
         "amp": {"discriminator": disc.state_dict()}, "obs_norm": norm(env.observation_size),
