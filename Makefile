@@ -19,7 +19,7 @@ RUN_ARGS ?= --motion walk --schedule phased --iterations 1200 --update-interval 
 run: $(STAMP)
 	@if [ -f $(RUN_DIR)/summary.json ]; then \
 	  echo "$(RUN_DIR) already holds a finished run: evaluating it (rm -r $(RUN_DIR) to train afresh)"; \
-	elif [ -d $(RUN_DIR)/checkpoints ]; then \
+	elif ls $(RUN_DIR)/checkpoints/step-*.pt >/dev/null 2>&1; then \
 	  $(BIN)/phased-amp train --resume --out $(RUN_DIR); \
 	else \
 	  $(BIN)/phased-amp train $(RUN_ARGS) --out $(RUN_DIR); \

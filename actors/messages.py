@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from balancer.messages import default_codec
+from balancer.messages import RewardReport, default_codec
 from balancer.wire import Array, ArrayMap, Codec, MessageSchema, Scalar, StrFloatMap
 
 BROADCAST_SCHEMA = MessageSchema("broadcast", {
@@ -79,3 +79,10 @@ def encode_broadcast(codec: Codec, *, policy, disc, obs_norm_state: dict, amp_no
         "policy_version": policy_version, "disc_version": disc_version, "weights_version": weights_version,
         "w_task": w_task, "w_style": w_style, "policy": state_to_arrays(policy), "disc": state_to_arrays(disc),
         "obs_norm": pack_normalizer(obs_norm_state), "amp_norm": pack_normalizer(amp_norm_state)})
+
+
+def report_of_batch(batch: dict) -> RewardReport:
+    """The balancer report that describes a ``trajectory`` batch (its raw reward magnitudes)."""
+    return RewardReport(actor_id=batch["actor_id"], seq=batch["seq"], task=batch["task_abs_mean"],
+                        style=batch["style_abs_mean"], count=int(batch["task_rewards"].size),
+                        weights_version=batch["weights_version"])

@@ -22,10 +22,10 @@ import numpy as np
 import ray
 import torch
 
-from balancer.messages import RewardReport, encode_report
+from balancer.messages import encode_report
 
 from .env_config import EnvConfig
-from .messages import make_codec, unpack_normalizer
+from .messages import make_codec, report_of_batch, unpack_normalizer
 from .networks import ActorCritic, Discriminator, load_arrays, style_reward
 from .normalizer import RunningNormalizer
 from .vec_env import VecHumanoidEnv
@@ -105,7 +105,7 @@ class RolloutWorker:
         self.env.set_state(state["env"])
         self.obs = obs.copy()
         self.seq = int(state["seq"])
-        self.generator.set_state(torch.from_numpy(np.asarray(state["generator"], dtype=np.uint8)))
+        self.generator.set_state(torch.from_numpy(np.array(state["generator"], dtype=np.uint8)))
         self.versions = (-1, -1, -1)
 
     # ------------------------------------------------------------------ sampling
@@ -165,12 +165,6 @@ class RolloutWorker:
 
         self.seq += 1
         task_abs, style_abs = float(np.abs(task_buf).mean()), float(np.abs(style).mean())
-        ack = None
-        balancer = self._balancer_handle()
-        if balancer is not None:
-            report = RewardReport(actor_id=self.actor_id, seq=self.seq, task=task_abs, style=style_abs,
-                                  count=T * N, weights_version=weights_version)
-            ack = balancer.report.remote(encode_report(report))
         payload = {
             "actor_id": self.actor_id, "seq": self.seq, "policy_version": policy_version,
             "disc_version": disc_version, "weights_version": weights_version,
@@ -181,7 +175,12 @@ class RolloutWorker:
             "episodes": episodes, "sample_seconds": time.perf_counter() - start,
             "physics_seconds": self.env.batch.physics_seconds - physics_before,
         }
-        return self.codec.encode("trajectory", payload), ack
+        data = self.codec.encode("trajectory", payload)  # validated before anything is reported
+        ack = None
+        balancer = self._balancer_handle()
+        if balancer is not None:
+            ack = balancer.report.remote(encode_report(report_of_batch(payload)))
+        return data, ack
 
 
 RolloutActor = ray.remote(num_cpus=1)(RolloutWorker)

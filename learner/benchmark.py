@@ -92,26 +92,31 @@ def _system_rates(seconds: float) -> tuple[float, float]:
     import ray
 
     from actors.benchmark import _actors_rate
+    from balancer.messages import decode_weights
     from learner.trainer import Trainer
 
-    iterations = 1000
     with tempfile.TemporaryDirectory() as tmp:
+        probe = preset_config("default", iterations=3, out=str(Path(tmp) / "probe"))
+        t0 = time.perf_counter()
+        trainer = Trainer(probe, Path(tmp) / "probe", quiet=True)  # also warms up Ray and the imports
+        trainer.train()
+        per_step = (time.perf_counter() - t0) / 3
+        trainer.close()
+        # One uninterrupted overlapped train() call (a checkpoint only at its end), timed from the
+        # second step's start to the last step's end.
+        iterations = max(10, int(2 * seconds / min(per_step, 1.0)))
         cfg = preset_config("default", iterations=iterations, out=str(Path(tmp) / "run"), overlap=True,
                             checkpoint_every=iterations, update_interval=10)
         trainer = Trainer(cfg, Path(tmp) / "run", quiet=True)
         try:
-            trainer.train(until=2)  # warm-up
-            t0, s0 = time.perf_counter(), trainer.env_steps
-            target = trainer.step + 2
-            while True:
-                trainer.train(until=target)
-                if time.perf_counter() - t0 >= seconds * 2:
-                    break
-                target += 2
-            train_rate = (trainer.env_steps - s0) / (time.perf_counter() - t0)
-            weights = ray.get(trainer.balancer.step.remote(trainer.step))
-            from balancer.messages import decode_weights
-            ref = trainer._broadcast(decode_weights(weights))
+            starts = []
+            log = trainer.metrics.log
+            trainer.metrics.log = lambda record: (starts.append((time.perf_counter(), trainer.env_steps)), log(record))
+            trainer.train()
+            (t_first, s_first), (t_last, s_last) = starts[0], starts[-1]
+            train_rate = (s_last - s_first) / (t_last - t_first)
+            weights = decode_weights(ray.get(trainer.balancer.step.remote(trainer.step)))
+            ref = trainer._broadcast(weights)
             steps_per_call = cfg.run.horizon * cfg.run.envs_per_actor
             sample_rate = _actors_rate(ref, trainer.actors, seconds * 2, steps_per_call)
         finally:

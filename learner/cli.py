@@ -52,6 +52,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# Flags that shape what a run computes: fixed by config.json once a run exists.
+_RUN_SHAPING_FLAGS = ("motion", "schedule", "alpha", "update_interval", "iterations", "actors", "envs_per_actor",
+                      "horizon", "seed", "overlap", "learner_threads", "style_form")
+
+
 def _train_config(args: argparse.Namespace):
     from learner.config import ConfigError, TrainConfig, preset_config
 
@@ -59,6 +64,11 @@ def _train_config(args: argparse.Namespace):
         args.out = f"runs/{args.motion or 'walk'}-{args.schedule or 'phased'}"
     run_dir = Path(args.out)
     if args.resume:
+        given = [f"--{name.replace('_', '-')}" for name in _RUN_SHAPING_FLAGS if getattr(args, name) is not None]
+        if given or args.preset != "default":
+            raise ConfigError(f"--resume continues {run_dir} with its saved config.json; drop "
+                              f"{', '.join(given + (['--preset'] if args.preset != 'default' else []))} "
+                              f"(only --address and --metrics-port may change)")
         saved = run_dir / "config.json"
         if not saved.is_file():
             raise ConfigError(f"--resume: {saved} does not exist (nothing to resume)")
@@ -96,7 +106,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     try:
         trainer = Trainer(config, run_dir, resume=args.resume)
-    except CheckpointError as exc:
+    except (CheckpointError, ConfigError) as exc:
         print(f"phased-amp train: {exc}", file=sys.stderr)
         return 2
     print(f"run folder {run_dir}  ({config.run.actors} actors x {config.run.envs_per_actor} envs, "
@@ -105,13 +115,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"metrics: learner http://{trainer.endpoints['learner_metrics']}/metrics, "
               f"balancer http://{trainer.endpoints['balancer_metrics']}/metrics")
     try:
-        summary = trainer.train()
-    except KeyboardInterrupt:
-        print("interrupted: saving a checkpoint (continue with --resume)", file=sys.stderr)
-        trainer.save()
-        return 130
+        summary = trainer.train()  # Ctrl-C finishes the current step and checkpoints (see Trainer.train)
     finally:
         trainer.close()
+    if summary["interrupted"]:
+        print(f"interrupted after step {summary['steps']}: checkpoint written; continue with "
+              f"`phased-amp train --resume --out {run_dir}`", file=sys.stderr)
+        return 130
     png = plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png", total_steps=config.run.iterations,
                       warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
     print(f"done: {summary['steps']} steps, {summary['env_steps']:,} env steps in {summary['wall_seconds']:.0f} s; "

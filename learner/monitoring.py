@@ -24,7 +24,6 @@ EXPORTED = ("step", "env_steps", "w_task", "w_style", "weights_version", "ma_tas
 class RunMetrics:
     def __init__(self, path: Path, metrics_host: str = "127.0.0.1", metrics_port: int | None = None):
         self.path = Path(path)
-        self._file = open(self.path, "a", buffering=1)
         self.registry = CollectorRegistry()
         self._gauges = {name: Gauge(f"phased_amp_learner_{name}", f"learner metric {name}",
                                     registry=self.registry) for name in EXPORTED}
@@ -36,6 +35,7 @@ class RunMetrics:
             server, _thread = start_http_server(metrics_port, addr=metrics_host, registry=self.registry)
             self._server = server
             self.address = f"{metrics_host}:{server.server_port}"
+        self._file = open(self.path, "a", buffering=1)  # only once the port is ours: a failure writes nothing
 
     def log(self, record: dict[str, Any]) -> None:
         clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}

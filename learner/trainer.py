@@ -16,8 +16,11 @@ learner updates (policy lag 1, recorded as ``policy_lag``).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -27,16 +30,16 @@ import ray
 import torch
 
 import motions
-from actors.messages import encode_broadcast, make_codec
+from actors.messages import encode_broadcast, make_codec, report_of_batch
 from actors.networks import ActorCritic, Discriminator
 from actors.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor
-from balancer.messages import RewardReport, decode_weights, encode_report
+from balancer.messages import decode_weights, encode_report
 from balancer.service import start_balancer
 from learner.amp import AMPDiscriminatorTrainer
 from learner.checkpoint import (CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint,
                                 to_numpy_tree, to_torch_tree)
-from learner.config import TrainConfig
+from learner.config import ConfigError, TrainConfig
 from learner.monitoring import RunMetrics, read_metrics
 from learner.ppo import PPO
 from learner.storage import RolloutStorage
@@ -114,13 +117,14 @@ class Trainer:
         if resume_state is not None:
             self._restore(resume_state)
 
-        if resume_state is not None:
-            _drop_metrics_from(self.run_dir / "metrics.jsonl", self.step)
-        self.metrics = RunMetrics(self.run_dir / "metrics.jsonl", metrics_port=rc.metrics_port)
-        endpoints = {"learner_metrics": self.metrics.address,
-                     "balancer_metrics": ray.get(self.balancer.metrics_address.remote())}
-        (self.run_dir / "endpoints.json").write_text(json.dumps(endpoints, indent=2) + "\n")
-        self.endpoints = endpoints
+        # A resumed run forgets metrics logged after its checkpoint; a fresh one those of a run that died
+        # before its first checkpoint (step 0: all).
+        _drop_metrics_from(self.run_dir / "metrics.jsonl", self.step)
+        try:
+            self.metrics = RunMetrics(self.run_dir / "metrics.jsonl", metrics_port=rc.metrics_port)
+        except OSError as exc:
+            raise ConfigError(f"run.metrics_port = {rc.metrics_port}: cannot serve metrics there ({exc})") from exc
+        self._write_endpoints()
 
     # ------------------------------------------------------------------ set-up helpers
     def _probe_sizes(self) -> tuple[int, int, int]:
@@ -142,6 +146,11 @@ class Trainer:
     def _submit(self, broadcast_ref) -> list:
         return [actor.sample.remote(broadcast_ref) for actor in self.actors]
 
+    def _write_endpoints(self) -> None:
+        self.endpoints = {"learner_metrics": self.metrics.address if hasattr(self, "metrics") else "",
+                          "balancer_metrics": ray.get(self.balancer.metrics_address.remote())}
+        (self.run_dir / "endpoints.json").write_text(json.dumps(self.endpoints, indent=2) + "\n")
+
     def _start_balancer(self):
         return start_balancer(self.config.balancer, name=self._balancer_name, namespace=self.namespace,
                               metrics_port=self._balancer_metrics_port, state=self._balancer_state)
@@ -158,6 +167,7 @@ class Trainer:
             pass
         self.balancer = self._start_balancer()
         ray.get([a.reset_balancer.remote() for a in self.actors])
+        self._write_endpoints()
         for method, arg in self._journal:  # what the lost balancer had been told since the state was taken
             ray.get(getattr(self.balancer, method).remote(arg))
 
@@ -173,13 +183,16 @@ class Trainer:
         batches = [self.codec.decode(data, expect="trajectory") for data, _ in results]
         # The actors' reports, as they sent them (same actor id and seq), kept so that a restarted
         # balancer can be told again; its deduplication applies each at most once.
-        reports = [encode_report(RewardReport(
-            actor_id=b["actor_id"], seq=b["seq"], task=b["task_abs_mean"], style=b["style_abs_mean"],
-            count=b["task_rewards"].size, weights_version=b["weights_version"])) for b in batches]
+        reports = [encode_report(report_of_batch(b)) for b in batches]
         try:
             ray.get([ack for _, ack in results if ack is not None])  # reports applied before the next step
         except ray.exceptions.RayActorError as exc:
-            self._restart_balancer(exc)
+            # The reports went to a balancer that is gone. If the current one is alive (already
+            # restarted while this batch was sampled), re-sending is enough.
+            try:
+                ray.get(self.balancer.ping.remote())
+            except ray.exceptions.RayActorError:
+                self._restart_balancer(exc)
             ray.get([self.balancer.report.remote(r) for r in reports])
         self._journal.extend(("report", r) for r in reports)
         return batches
@@ -204,6 +217,7 @@ class Trainer:
             obs=obs_norm.normalize(obs), actions=cat("actions"), log_probs=cat("log_probs"), values=cat("values"),
             rewards=total, terminated=cat("terminated"), truncated=cat("truncated"),
             final_values=cat("final_values"), last_values=np.concatenate([b["last_values"] for b in batches]))
+        self.last_combination["trained_rewards"] = storage.rewards.numpy().copy()  # what PPO saw
         storage.compute_returns(cfg.ppo.gamma, cfg.ppo.lam)
         ppo_stats = self.ppo.update(storage, self.generator)
 
@@ -233,56 +247,71 @@ class Trainer:
         }
 
     def train(self, until: int | None = None) -> dict[str, Any]:
-        """Run learner steps up to ``until`` (default: the configured iterations); returns the summary."""
+        """Run learner steps up to ``until`` (default: the configured iterations); returns the summary.
+
+        Ctrl-C (SIGINT) does not interrupt a step: the step in progress finishes, a checkpoint is
+        written, and the summary says ``interrupted``. Balancer calls happen in the same order with
+        and without overlap: ``step(s)``, then the reports of batch ``s``, then ``step(s + 1)``.
+        """
         cfg = self.config
         until = cfg.run.iterations if until is None else min(until, cfg.run.iterations)
-        pending = None
+        pending, next_weights = None, None
         start_time = time.perf_counter()
         last = None
-        while self.step < until:
-            t0 = time.perf_counter()
-            weights = decode_weights(self._balancer_get("step", self.step))
-            self._journal.append(("step", self.step))
-            if pending is None:
-                pending = self._submit(self._broadcast(weights))
-            batches = self._collect(pending)
-            pending = None
-            if cfg.run.overlap and self.step + 1 < until:
-                # Actors sample the next batch with the pre-update policy while we learn from this one.
-                pending = self._submit(self._broadcast(weights))
-            stats = self._learn(batches, weights)
-            n = sum(b["task_rewards"].size for b in batches)
-            self.env_steps += n
-            bal = self._balancer_get("stats")
-            self._balancer_state = self._balancer_get("state_dict")
-            self._journal = []
-            dt = time.perf_counter() - t0
-            record = {"step": self.step, "env_steps": self.env_steps, "w_task": weights.task,
-                      "w_style": weights.style, "weights_version": weights.version, "phase": weights.phase,
-                      "ma_task": bal["ma_task"], "ma_style": bal["ma_style"],
-                      "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
-                      "iteration_seconds": dt, "balancer_restarts": self.balancer_restarts,
-                      "sample_seconds": max(b["sample_seconds"] for b in batches), **stats}
-            self.metrics.log(record)
-            last = record
-            self.step += 1
-            if not self.quiet and (self.step % cfg.run.status_every == 0 or self.step == until):
-                print(_status_line(record, cfg.run.iterations), flush=True)
-            if self.step % cfg.run.checkpoint_every == 0 or self.step == until:
-                if pending is not None:  # a checkpoint holds a quiescent system
-                    self._drain(pending)
-                    pending = None
-                self.save()
+        interrupted = False
+        with _deferred_sigint() as stop_requested:
+            while self.step < until:
+                t0 = time.perf_counter()
+                if pending is None:
+                    weights = self._balancer_step(self.step)
+                    pending = self._submit(self._broadcast(weights))
+                else:
+                    weights = next_weights  # published before this batch was sampled
+                batches = self._collect(pending)
+                pending = None
+                bal = self._balancer_get("stats")  # the MAs after exactly the reports of batches <= step
+                self._balancer_state = self._balancer_get("state_dict")
+                self._journal = []
+                ends_with_save = ((self.step + 1) % cfg.run.checkpoint_every == 0 or self.step + 1 == until
+                                  or stop_requested())
+                if cfg.run.overlap and not ends_with_save:
+                    # The actors sample step s + 1 with the pre-update policy and step s + 1's weights
+                    # while the learner learns from batch s.
+                    next_weights = self._balancer_step(self.step + 1)
+                    pending = self._submit(self._broadcast(next_weights))
+                stats = self._learn(batches, weights)
+                n = sum(b["task_rewards"].size for b in batches)
+                self.env_steps += n
+                dt = time.perf_counter() - t0
+                record = {"step": self.step, "env_steps": self.env_steps, "w_task": weights.task,
+                          "w_style": weights.style, "weights_version": weights.version, "phase": weights.phase,
+                          "ma_task": bal["ma_task"], "ma_style": bal["ma_style"],
+                          "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
+                          "iteration_seconds": dt, "balancer_restarts": self.balancer_restarts,
+                          "sample_seconds": max(b["sample_seconds"] for b in batches), **stats}
+                self.metrics.log(record)
+                last = record
+                self.step += 1
+                if not self.quiet and (self.step % cfg.run.status_every == 0 or self.step == until):
+                    print(_status_line(record, cfg.run.iterations), flush=True)
+                # A checkpoint is only written with nothing in flight (a quiescent system). After a
+                # Ctrl-C with an overlapped batch in flight, one more step learns from it, then saves.
+                if ends_with_save or (stop_requested() and pending is None):
+                    self.save()
+                if stop_requested() and pending is None:
+                    interrupted = True
+                    break
         summary = {"steps": self.step, "env_steps": self.env_steps,
                    "wall_seconds": time.perf_counter() - start_time, "final": last,
-                   "endpoints": self.endpoints}
-        if self.step >= cfg.run.iterations:
+                   "endpoints": self.endpoints, "interrupted": interrupted}
+        if self.step >= cfg.run.iterations and last is not None:
             (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
         return summary
 
-    def _drain(self, pending):
-        """Discard an in-flight overlap batch (the next step samples afresh)."""
-        ray.get(pending)
+    def _balancer_step(self, step: int):
+        weights = decode_weights(self._balancer_get("step", step))
+        self._journal.append(("step", step))
+        return weights
 
     # ------------------------------------------------------------------ checkpoints
     def save(self) -> Path:
@@ -316,7 +345,11 @@ class Trainer:
         if len(actor_states) != len(self.actors):
             raise CheckpointError(f"{self.run_dir}: checkpoint has {len(actor_states)} actors, run has "
                                   f"{len(self.actors)}")
-        ray.get([a.set_state.remote(s) for a, s in zip(self.actors, actor_states)])
+        try:
+            ray.get([a.set_state.remote(s) for a, s in zip(self.actors, actor_states)])
+        except ray.exceptions.RayTaskError as exc:
+            raise CheckpointError(f"{self.run_dir}: the actors' state in the checkpoint does not fit: "
+                                  f"{exc.cause if hasattr(exc, 'cause') else exc}") from exc
         self.step, self.env_steps = int(state["step"]), int(state["env_steps"])
         self.policy_version = int(state["policy_version"])
 
@@ -327,6 +360,28 @@ class Trainer:
         ray.kill(self.balancer)
         if self._owns_ray:
             ray.shutdown()
+
+
+@contextlib.contextmanager
+def _deferred_sigint():
+    """Within the block, SIGINT only sets a flag (read with the yielded function); outside the main
+    thread, where handlers cannot be set, nothing changes."""
+    requested = []
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+
+    def handler(signum, frame):
+        if requested:  # a second Ctrl-C: stop now
+            raise KeyboardInterrupt
+        requested.append(True)
+        print("interrupt: finishing this step and writing a checkpoint (Ctrl-C again to abort)", flush=True)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield lambda: bool(requested)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _drop_metrics_from(path: Path, step: int) -> None:

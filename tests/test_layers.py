@@ -20,8 +20,11 @@ def _imports(path: Path) -> set[str]:
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
             found |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level in (0, 2):
+            # level 0: absolute; level 2 (`from ..x import`) leaves our flat packages for top-level x.
             found.add(node.module.split(".")[0])
+        elif isinstance(node, ast.ImportFrom) and node.level > 2:
+            raise AssertionError(f"{path}: relative import above the project root")
     return found
 
 

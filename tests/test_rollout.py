@@ -103,10 +103,13 @@ def test_bad_broadcast_is_rejected_whole():
     with pytest.raises(WireError):
         w.load_broadcast(b"\x93garbage")                 # not a message
     other = RolloutWorker("x", ENV, num_envs=1, horizon=2, policy_hidden=(16,), disc_hidden=(16,))
+    other_before = {k: v.clone() for k, v in other.policy.state_dict().items()}
     wrong_shapes = _broadcast(codec, w.sizes(), version=2)
     with pytest.raises(ValueError):
         other.load_broadcast(wrong_shapes)               # policy of another size: nothing loaded
     assert other.versions == (-1, -1, -1)
+    for k, v in other.policy.state_dict().items():
+        assert (v == other_before[k]).all(), k
     for k, v in w.policy.state_dict().items():
         assert (v == before[k]).all()
     assert w.versions == (1, 101, 1)

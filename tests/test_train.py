@@ -48,23 +48,37 @@ def test_cli_train_writes_run_folder_and_discriminator_learns(ray_local, tmp_pat
     assert (out / "metrics.jsonl").read_bytes() == before
 
 
-def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local, tmp_path):
+@pytest.mark.parametrize("overlap", [False, True])
+def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local, tmp_path, overlap):
     # Phased schedule over 10 steps: 0.5/0.5 before step 2, blend at 2, computed weights from step 3 on.
     cfg = preset_config("default", iterations=10, actors=2, envs_per_actor=4, horizon=16, update_interval=1,
-                        out=str(tmp_path / "run"), checkpoint_every=100)
+                        out=str(tmp_path / "run"), checkpoint_every=100, overlap=overlap)
     trainer = Trainer(cfg, tmp_path / "run", quiet=True)
+    collected = []  # the raw batches as they came back from the actors
+    collect = trainer._collect
+    trainer._collect = lambda pending: collected.append(collect(pending)) or collected[-1]
+    published_at = []
+    step = trainer._balancer_step
+    trainer._balancer_step = lambda s: published_at.append((s, step(s))) or published_at[-1][1]
     try:
         seen = []
-        for step in range(10):
-            trainer.train(until=step + 1)
-            c = trainer.last_combination
-            published = ray.get(trainer.balancer.stats.remote())["published"]
-            # The weights the learner multiplied are exactly the balancer's published ones for this step...
-            assert (c["w_task"], c["w_style"], c["weights_version"]) == (
-                published["task"], published["style"], published["version"])
-            # ...and the reward it trained on is exactly that combination of the actors' raw rewards.
-            np.testing.assert_array_equal(c["total"], c["w_task"] * c["task"] + c["w_style"] * c["style"])
-            seen.append((published["phase"], c["w_task"], c["w_style"]))
+        trainer.train()  # one call: with overlap on, batches really are sampled while the learner learns
+        records = read_metrics(tmp_path / "run" / "metrics.jsonl")
+        assert [s for s, _ in published_at] == list(range(10))
+        for (s, weights), batches, record in zip(published_at, collected, records):
+            # Each batch was sampled under, and combined with, the weights the balancer published for
+            # its step...
+            assert {b["weights_version"] for b in batches} == {weights.version}
+            assert (record["w_task"], record["w_style"], record["weights_version"]) == (
+                weights.task, weights.style, weights.version)
+            seen.append((weights.phase, weights.task, weights.style))
+        # ...and the rewards PPO trained on are exactly that combination of the actors' raw rewards.
+        c = trainer.last_combination
+        weights = published_at[-1][1]
+        task = np.concatenate([b["task_rewards"] for b in collected[-1]], axis=1)
+        style = np.concatenate([b["style_rewards"] for b in collected[-1]], axis=1)
+        np.testing.assert_allclose(c["trained_rewards"], weights.task * task + weights.style * style, rtol=1e-6)
+        assert not np.allclose(c["trained_rewards"], 0.5 * task + 0.5 * style)
         assert [p for p, _, _ in seen[:2]] == ["initial", "initial"]
         assert [(wt, ws) for _, wt, ws in seen[:2]] == [(0.5, 0.5), (0.5, 0.5)]
         adaptive = [s for s in seen if s[0] == "adaptive"]
@@ -73,13 +87,14 @@ def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local
         for _, wt, ws in adaptive:
             assert abs(wt - 0.5) > 0.05 and math.isclose(wt + ws, 1.0)
         stats = ray.get(trainer.balancer.stats.remote())
-        assert stats["reports_accepted"] == 2 * 10  # one report per actor batch, none lost
+        assert stats["reports_accepted"] == 2 * 10  # one report per actor batch, none lost, none extra
         expected_wt = stats["ma_style"] / (stats["ma_task"] + stats["ma_style"])
         assert stats["computed"]["task"] == pytest.approx(min(max(expected_wt, 0.2), 5.0) /
                                                           (min(max(expected_wt, 0.2), 5.0) +
                                                            min(max(1 - expected_wt, 0.2), 5.0)))
-        records = read_metrics(tmp_path / "run" / "metrics.jsonl")
         assert [r["w_task"] for r in records] == [s[1] for s in seen]
+        if overlap:
+            assert [r["policy_lag"] for r in records[1:-1]] == [1.0] * 8
     finally:
         trainer.close()
 
@@ -89,8 +104,10 @@ def _params(trainer):
             **{f"d.{k}": v.clone() for k, v in trainer.discriminator.state_dict().items()}}
 
 
-def test_resume_equivalence_single_actor(ray_local, tmp_path):
-    kw = dict(iterations=6, actors=1, envs_per_actor=4, horizon=16, update_interval=2, checkpoint_every=3, seed=5)
+@pytest.mark.parametrize("overlap", [False, True])
+def test_resume_equivalence_single_actor(ray_local, tmp_path, overlap):
+    kw = dict(iterations=6, actors=1, envs_per_actor=4, horizon=16, update_interval=2, checkpoint_every=3, seed=5,
+              overlap=overlap)
     straight = Trainer(preset_config("default", out=str(tmp_path / "a"), **kw), tmp_path / "a", quiet=True)
     try:
         straight.train()
@@ -192,3 +209,32 @@ def test_balancer_killed_mid_run_is_restarted_with_its_state(ray_local, tmp_path
     b = read_metrics(tmp_path / "b" / "metrics.jsonl")
     for key in ("w_task", "w_style", "weights_version", "ma_task", "ma_style"):
         assert [r[key] for r in a] == [r[key] for r in b], key
+
+
+def test_ctrl_c_finishes_the_step_and_checkpoints(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "phased-amp"), "train", "--iterations", "500",
+                             "--overlap", "--envs-per-actor", "4", "--horizon", "16", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if (out / "metrics.jsonl").exists() and len((out / "metrics.jsonl").read_text().splitlines()) >= 5:
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, output[-3000:]
+    assert "checkpoint written" in output
+    steps = len(read_metrics(out / "metrics.jsonl"))
+    assert 5 <= steps < 500
+    assert latest_checkpoint(out).name == f"step-{steps:07d}.pt"   # saved at the last finished step
+    assert load_checkpoint(latest_checkpoint(out))["step"] == steps
