@@ -147,7 +147,7 @@ class Trainer:
         return [actor.sample.remote(broadcast_ref) for actor in self.actors]
 
     def _write_endpoints(self) -> None:
-        self.endpoints = {"learner_metrics": self.metrics.address if hasattr(self, "metrics") else "",
+        self.endpoints = {"learner_metrics": self.metrics.address,
                           "balancer_metrics": ray.get(self.balancer.metrics_address.remote())}
         (self.run_dir / "endpoints.json").write_text(json.dumps(self.endpoints, indent=2) + "\n")
 
@@ -203,9 +203,6 @@ class Trainer:
         cat = lambda key: np.concatenate([b[key] for b in batches], axis=1)  # noqa: E731  (T, N_total, ...)
         task, style = cat("task_rewards"), cat("style_rewards")
         total = weights.task * task + weights.style * style
-        self.last_combination = {"step": self.step, "w_task": weights.task, "w_style": weights.style,
-                                 "weights_version": weights.version, "task": task, "style": style,
-                                 "total": total}
         batch_version = batches[0]["policy_version"]
         obs_state, amp_state = self._norm_by_version[batch_version]
         obs_norm, amp_norm = RunningNormalizer(self.obs_size), RunningNormalizer(self.amp_obs_size)
@@ -217,7 +214,9 @@ class Trainer:
             obs=obs_norm.normalize(obs), actions=cat("actions"), log_probs=cat("log_probs"), values=cat("values"),
             rewards=total, terminated=cat("terminated"), truncated=cat("truncated"),
             final_values=cat("final_values"), last_values=np.concatenate([b["last_values"] for b in batches]))
-        self.last_combination["trained_rewards"] = storage.rewards.numpy().copy()  # what PPO saw
+        self.last_combination = {"step": self.step, "w_task": weights.task, "w_style": weights.style,
+                                 "weights_version": weights.version,
+                                 "trained_rewards": storage.rewards.numpy().copy()}  # what PPO saw
         storage.compute_returns(cfg.ppo.gamma, cfg.ppo.lam)
         ppo_stats = self.ppo.update(storage, self.generator)
 
