@@ -1,19 +1,28 @@
 """Benchmark of the sampling side: physics, networks, one rollout actor, and 1 vs 2 actors.
 
-Everything is measured in one run, side by side, on this machine:
+Everything is measured in one run, side by side, on this machine, for the default preset's actor
+(``NUM_ENVS`` envs, ``HORIZON`` steps per batch, 256 x 256 networks):
 
-- ``physics_*``: raw ``mj_step`` of the shipped model on one core (from ``actors.benchmark_physics``);
-- ``net_ms_per_control_step``: the networks an actor runs per control step of its N envs, batched as
-  the actor batches them (policy+value on N observations every step; the discriminator on the whole
-  T x N batch once, shared out per step), on one thread;
-- ``limit_control_steps_per_s`` = N / (N x substeps x mj_step time + network time): the best one core can do;
+- ``physics_*`` / ``env_*``: raw ``mj_step`` of the shipped model on one core under random actions, and
+  the env's own overhead on top (from ``actors.benchmark_physics``);
+- ``physics_actor_states_mj_steps_per_s``: raw ``mj_step`` on the states a rollout actor really steps
+  (recorded from an actor running the benchmark's policy, replayed one by one: only the ``mj_step``
+  calls are timed). MuJoCo's cost per step depends on the state (contacts, solver iterations): these
+  states cost more than the random-action ones, so this is the physics time of the actor's work;
+- ``net_ms_per_control_step``: the networks the actor runs per control step of its N envs, batched
+  as the actor batches them (the policy mean on N observations every step; noise, log-probs, values
+  and the discriminator over the whole T x N batch once, shared out per step), on one thread, hot;
+- ``limit_control_steps_per_s`` = N / (N x substeps x mj_step time on the actor's states + network
+  time): the best one core can do; ``limit_random_action_states_control_steps_per_s`` the same with the
+  random-action mj_step time;
 - ``actor_control_steps_per_s``: one real Ray rollout actor, everything included (envs, observation
-  building, networks, msgpack encoding, reward report, Ray round trip), measured from the driver;
-- ``actor_efficiency`` = actor / limit (target >= 0.8), ``scaling_2_actors`` = 2 actors' total / 1 actor's
-  (target >= 1.8 on 2 cores);
-- ``actor_efficiency_same_states``: the same ratio with the limit built from the MuJoCo time the actor
-  itself reports (``physics_seconds`` of its batches: the states it really steps) instead of the raw
-  benchmark's, which tells physics cost from overhead.
+  building, networks, msgpack encoding, reward report, Ray), measured from the driver, which keeps the
+  next call queued so the actor never waits for the driver;
+- ``actor_efficiency`` = actor / limit (target >= 0.8), ``actor_efficiency_random_action_states``
+  against the random-action limit; ``scaling_2_actors`` = 2 actors' total / 1 actor's (target >= 1.8
+  on 2 cores);
+- ``actor_physics_ms_per_control_step``: the MuJoCo loop time the actor itself reports
+  (``physics_seconds`` of its batches, including its state copies and fall checks).
 """
 from __future__ import annotations
 
@@ -24,102 +33,173 @@ import numpy as np
 import ray
 import torch
 
+from actors.benchmark_physics import PhysicsReplay
+from actors.benchmark_physics import run_benchmark as physics_benchmark
 from actors.env_config import EnvConfig
 from actors.messages import encode_broadcast, make_codec
-from actors.networks import ActorCritic, Discriminator
+from actors.networks import ActorCritic, Discriminator, gaussian_log_prob
 from actors.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor, RolloutWorker
-from actors.benchmark_physics import run_benchmark as physics_benchmark
 
-NUM_ENVS = 32  # the default preset's envs per actor
+# The default preset's actor (learner.config.preset_config("default"); tests/test_actor_benchmark.py
+# checks they agree): envs per actor, horizon, network sizes and the policy's fixed log-std.
+NUM_ENVS = 32
 HORIZON = 32
 HIDDEN = (256, 256)
+INIT_LOG_STD = -2.9
+RECORDED_CONTROL_STEPS = 256  # control steps of NUM_ENVS envs whose states the physics replay uses
+ROUNDS = 3  # alternating measuring rounds
 
 
 def _broadcast(worker_sizes: dict) -> bytes:
     obs, act, amp = worker_sizes["obs"], worker_sizes["action"], worker_sizes["amp_obs"]
-    policy, disc = ActorCritic(obs, act, HIDDEN), Discriminator(amp, HIDDEN)
+    torch.manual_seed(0)
+    policy, disc = ActorCritic(obs, act, HIDDEN, init_log_std=INIT_LOG_STD), Discriminator(amp, HIDDEN)
     return encode_broadcast(make_codec(), policy=policy, disc=disc,
                             obs_norm_state=RunningNormalizer(obs).state_dict(),
                             amp_norm_state=RunningNormalizer(amp).state_dict(), policy_version=1,
                             disc_version=1, weights_version=1, w_task=0.5, w_style=0.5)
 
 
-def _network_seconds_per_step(sizes: dict, seconds: float) -> float:
-    torch.set_num_threads(1)
-    n = sizes["num_envs"]
-    policy, disc = ActorCritic(sizes["obs"], sizes["action"], HIDDEN), Discriminator(sizes["amp_obs"], HIDDEN)
-    obs = torch.randn(n, sizes["obs"])
-    amp = torch.randn(HORIZON * n, sizes["amp_obs"])
-    g = torch.Generator().manual_seed(0)
-    reps, start = 0, time.perf_counter()
-    with torch.no_grad():
-        while time.perf_counter() - start < seconds:
-            for _ in range(HORIZON):
-                policy.act(obs, generator=g)
-            disc(amp)
-            policy.value(obs)
-            reps += 1
-    return (time.perf_counter() - start) / (reps * HORIZON)
+def _actor_states(env_config: dict, broadcast: bytes, control_steps: int) -> np.ndarray:
+    """MuJoCo integration states (rows) of every env before each of ``control_steps`` control steps of
+    a rollout actor sampling with ``broadcast``'s policy (one-step batches, so every state is seen)."""
+    recorder = RolloutWorker("bench-recorder", env_config, num_envs=NUM_ENVS, horizon=1, seed=1,
+                             policy_hidden=HIDDEN, disc_hidden=HIDDEN)
+    recorder.sample(broadcast)  # loads the policy
+    rows = []
+    for _ in range(control_steps):
+        rows.append(recorder.env.get_state()["physics"])
+        recorder.sample(broadcast)
+    return np.concatenate(rows), recorder.env.batch.model
+
+
+class _BareNetworks:
+    """The actor's network calls (see RolloutWorker.sample) without anything else, batch after batch."""
+
+    def __init__(self, sizes: dict):
+        torch.set_num_threads(1)
+        n, a = sizes["num_envs"], sizes["action"]
+        self.policy = ActorCritic(sizes["obs"], a, HIDDEN, init_log_std=INIT_LOG_STD)
+        self.disc = Discriminator(sizes["amp_obs"], HIDDEN)
+        self.policy_mean = self.policy.actor.mean_net.snapshot_forward()
+        self.obs = torch.randn(HORIZON, n, sizes["obs"])
+        self.amp = torch.randn(HORIZON * n, sizes["amp_obs"])
+        self.means, self.actions = torch.empty(HORIZON, n, a), torch.empty(HORIZON, n, a)
+        self.generator = torch.Generator().manual_seed(0)
+
+    def run(self, seconds: float) -> tuple[int, float]:
+        """(control steps, seconds) of whole batches after about ``seconds``."""
+        policy, obs, means, actions = self.policy, self.obs, self.means, self.actions
+        n, a = obs.shape[1], actions.shape[2]
+        reps, start = 0, time.perf_counter()
+        with torch.inference_mode():
+            while time.perf_counter() - start < seconds:
+                noise = torch.randn((HORIZON, n, a), generator=self.generator)
+                std = torch.exp(policy.actor.log_std)
+                for t in range(HORIZON):
+                    means[t] = self.policy_mean(obs[t])
+                    torch.addcmul(means[t], std, noise[t], out=actions[t])
+                gaussian_log_prob(means, policy.actor.log_std, actions)
+                policy.critic(obs.reshape(HORIZON * n, -1))
+                self.disc(self.amp)
+                policy.value(obs[-1])
+                reps += 1
+        return reps * HORIZON, time.perf_counter() - start
 
 
 def _actors_rate(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS,
                  physics: list | None = None) -> float:
-    """Env steps per second of ``actors`` sampling side by side (``steps_per_call`` per actor and call).
-    With ``physics`` (a list), the MuJoCo stepping seconds the actors report are appended to it."""
+    """Env steps per second of ``actors`` sampling side by side (see :func:`_actors_run`)."""
+    steps, elapsed = _actors_run(broadcast_ref, actors, seconds, steps_per_call, physics)
+    return steps / elapsed
+
+
+def _actors_run(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS,
+                physics: list | None = None) -> tuple[int, float]:
+    """(env steps, seconds) of ``actors`` sampling side by side (``steps_per_call`` per actor and call).
+
+    Each actor always has its next call queued while the driver collects the current one, so the
+    figure is the actors' own rate (what they can feed), not the driver's round trip. With
+    ``physics`` (a list), the MuJoCo loop seconds the actors report are appended to it (decoded
+    while the actors work on the next call).
+    """
     ray.get([a.sample.remote(broadcast_ref) for a in actors])  # warm-up
     codec = make_codec() if physics is not None else None
+    pending = [a.sample.remote(broadcast_ref) for a in actors]
     steps, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
-        results = ray.get([a.sample.remote(broadcast_ref) for a in actors])
+        queued = [a.sample.remote(broadcast_ref) for a in actors]
+        results = ray.get(pending)
         steps += len(actors) * steps_per_call
+        pending = queued
         if codec is not None:
             physics.extend(codec.decode(data)["physics_seconds"] for data, _ in results)
-    return steps / (time.perf_counter() - start)
+    elapsed = time.perf_counter() - start
+    ray.get(pending)
+    return steps, elapsed
 
 
-def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
+def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float]:
+    """Flat dict of floats (module docstring). The limit's parts and the actors are measured in
+    ``rounds`` alternating rounds, so that load from other processes on this machine hits both alike;
+    ``seconds`` is about the time of each part in all."""
     env_config = EnvConfig().to_dict()
+    substeps = EnvConfig().substeps
     physics = physics_benchmark(seconds=seconds)
     local = RolloutWorker("bench", env_config, num_envs=NUM_ENVS, horizon=HORIZON, seed=0,
                           policy_hidden=HIDDEN, disc_hidden=HIDDEN)
     sizes = local.sizes()
-    substeps = EnvConfig().substeps
-    mj_step_s = 1.0 / physics["physics_mj_steps_per_s"]
-    net_s = _network_seconds_per_step(sizes, seconds)
-    limit = NUM_ENVS / (NUM_ENVS * substeps * mj_step_s + net_s)
     data = _broadcast(sizes)
+    states, model = _actor_states(env_config, data, RECORDED_CONTROL_STEPS)
+    replay = PhysicsReplay(model, states, substeps, num_datas=NUM_ENVS)
+    networks = _BareNetworks(sizes)
 
     started = not ray.is_initialized()
     if started:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
                  configure_logging=False)
+    totals = dict.fromkeys(("mj_steps", "mj_s", "net_steps", "net_s", "one_steps", "one_s", "two_steps",
+                            "two_s"), 0.0)
+    physics_in_actor: list[float] = []
     try:
         ref = ray.put(data)
         make = lambda i: RolloutActor.remote(f"bench-{i}", env_config, num_envs=NUM_ENVS,  # noqa: E731
                                              horizon=HORIZON, seed=i, policy_hidden=HIDDEN, disc_hidden=HIDDEN)
         actors = [make(0), make(1)]
-        physics_in_actor: list[float] = []
-        one = _actors_rate(ref, actors[:1], seconds * 2, physics=physics_in_actor)
-        two = _actors_rate(ref, actors, seconds * 2)
+        part = max(float(seconds), 0.05) / rounds
+        for _ in range(rounds):
+            for key, (count, elapsed) in (("mj", replay.run(part)), ("net", networks.run(part)),
+                                          ("one", _actors_run(ref, actors[:1], 2 * part, physics=physics_in_actor)),
+                                          ("two", _actors_run(ref, actors, 2 * part))):
+                totals[f"{key}_steps"] += count
+                totals[f"{key}_s"] += elapsed
         for a in actors:
             ray.kill(a)
     finally:
         if started:
             ray.shutdown()
+    mj_actor_states = totals["mj_steps"] / totals["mj_s"]
+    net_s = totals["net_s"] / totals["net_steps"]
+    physics_s = NUM_ENVS * substeps / mj_actor_states
+    physics_random_s = NUM_ENVS * substeps / physics["physics_mj_steps_per_s"]
+    limit = NUM_ENVS / (physics_s + net_s)
+    limit_random = NUM_ENVS / (physics_random_s + net_s)
+    one = totals["one_steps"] / totals["one_s"]
+    two = totals["two_steps"] / totals["two_s"]
     return {
         **physics,
+        "physics_actor_states_mj_steps_per_s": mj_actor_states,
+        "physics_ms_per_control_step": physics_s * 1e3,
+        "physics_random_action_states_ms_per_control_step": physics_random_s * 1e3,
         "net_ms_per_control_step": net_s * 1e3,
-        "physics_ms_per_control_step": NUM_ENVS * substeps * mj_step_s * 1e3,
         "limit_control_steps_per_s": limit,
+        "limit_random_action_states_control_steps_per_s": limit_random,
         "actor_control_steps_per_s": one,
         "actors2_control_steps_per_s": two,
-        "actor_efficiency": one / limit,
-        # The same ratio with the physics time the actor itself spent stepping MuJoCo (its own states:
-        # a falling, contact-heavy character costs more per mj_step than the raw benchmark's states).
         "actor_physics_ms_per_control_step": 1e3 * sum(physics_in_actor) / (len(physics_in_actor) * HORIZON),
-        "actor_efficiency_same_states": one * (sum(physics_in_actor) / (len(physics_in_actor) * HORIZON * NUM_ENVS)
-                                               + net_s / NUM_ENVS),
+        "actor_efficiency": one / limit,
+        "actor_efficiency_random_action_states": one / limit_random,
         "scaling_2_actors": two / one,
     }

@@ -139,6 +139,45 @@ class _RawPhysics:
         return float(steps), timed
 
 
+def replay_mj_steps_per_s(model: mujoco.MjModel, states: np.ndarray, substeps: int, seconds: float,
+                          num_datas: int = NUM_ENVS) -> float:
+    """Raw ``mj_step``/s of ``model`` from recorded states (rows of ``mj_getState(mjSTATE_INTEGRATION)``:
+    state, controls and solver warm start), ``substeps`` steps from each, over ``num_datas`` MjData in
+    turn (the env's memory pattern). Only the ``mj_step`` calls are timed; the rows are cycled until
+    about ``seconds`` have been spent."""
+    steps, timed = PhysicsReplay(model, states, substeps, num_datas).run(seconds)
+    return steps / timed
+
+
+class PhysicsReplay:
+    """The measuring loop of :func:`replay_mj_steps_per_s`, resumable: ``run`` continues with the next
+    recorded state, so several short runs (interleaved with other measurements) cover the states once."""
+
+    def __init__(self, model: mujoco.MjModel, states: np.ndarray, substeps: int, num_datas: int = NUM_ENVS):
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        size = mujoco.mj_stateSize(model, spec)
+        if states.ndim != 2 or states.shape[0] == 0 or states.shape[1] != size:
+            raise ValueError(f"states must be (n > 0, {size}), got {states.shape}")
+        self.model, self.states, self.substeps, self.spec = model, states, int(substeps), spec
+        self.datas = [mujoco.MjData(model) for _ in range(num_datas)]
+        self.k = 0
+
+    def run(self, seconds: float) -> tuple[int, float]:
+        """(mj_steps, seconds inside mj_step) after about ``seconds`` of timed stepping."""
+        m, states, substeps, spec = self.model, self.states, self.substeps, self.spec
+        step, set_state, clock = mujoco.mj_step, mujoco.mj_setState, time.perf_counter
+        timed, steps = 0.0, 0
+        while timed < seconds:
+            for d in self.datas:
+                set_state(m, d, states[self.k % states.shape[0]], spec)
+                self.k += 1
+                t0 = clock()
+                step(m, d, substeps)  # MuJoCo's own loop: the fastest way to take them
+                timed += clock() - t0
+                steps += substeps
+        return steps, timed
+
+
 if __name__ == "__main__":
     for key, value in run_benchmark().items():
         print(f"{key:<40} {value:12.4g}")

@@ -33,9 +33,10 @@ target is sampled at a uniform distance in ``target_distance`` and direction in 
 (relative to the heading) from the root; a reached target (< ``target_reached_radius``) is counted and
 replaced the same way. ``v*`` of the task reward is the episode's clip speed.
 
-Physics step ordering: the engine calls ``mj_step2`` then ``mj_step1`` per substep (equivalent to
-``mj_step``, same cost), so after a control step the kinematics and contacts in MjData belong to the
-new state: features and fall checks read them without an extra ``mj_kinematics``.
+Physics step ordering: the engine runs ``mj_step2`` then ``mj_step1`` per substep (equivalent to
+``mj_step``; the middle substeps go through ``mj_step(nstep)``, the same computations in one call), so
+after a control step the kinematics and contacts in MjData belong to the new state: features and fall
+checks read them without an extra ``mj_kinematics``.
 
 Falls (``terminated``): root height < ``fall_height``, or (``fall_on_contact``) any floor contact of a
 body geom other than the feet, or a non-finite / exploding state (counted in ``info["unstable"]``).
@@ -117,9 +118,15 @@ class ActionMap:
     def size(self) -> int:
         return int(self.qpos_adr.shape[0])
 
-    def targets(self, actions: np.ndarray) -> np.ndarray:
-        """PD targets (..., 28) in radians for normalised actions (..., 28) (clipped to [-1, 1])."""
-        return self.mid + self._gain * np.minimum(np.maximum(actions, -1.0), 1.0)  # np.clip is slower
+    def targets(self, actions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """PD targets (..., 28) in radians for normalised actions (..., 28) (clipped to [-1, 1]);
+        written into ``out`` (float64, the shape of ``actions``) if given."""
+        if out is None:
+            return self.mid + self._gain * np.minimum(np.maximum(actions, -1.0), 1.0)  # np.clip is slower
+        np.maximum(actions, -1.0, out=out)
+        np.minimum(out, 1.0, out=out)
+        np.multiply(out, self._gain, out=out)
+        return np.add(out, self.mid, out=out)
 
     def actions_for_targets(self, targets: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`targets` (clipped to [-1, 1]): the action that asks for joint angles ``targets``."""
@@ -278,6 +285,8 @@ class HumanoidBatch:
         self.model = m = prepare_model(config, model)
         self.substeps = config.substeps
         self.control_dt = config.control_dt
+        # A control step ends at least this far into an episode unless MuJoCo reset the MjData mid-step.
+        self._min_step_time = self.control_dt - 0.5 / config.sim_hz
         self.max_episode_steps = config.max_episode_steps
         self.library = library if library is not None else motions.MotionLibrary(
             list(config.motions), model=m, amp_num_frames=config.amp_num_frames, amp_dt=config.control_dt)
@@ -313,7 +322,6 @@ class HumanoidBatch:
         self._ctrl = np.zeros((n, m.nu))
         # Cached views (MjData arrays never move) of what the physics loop reads and writes: saves the
         # attribute lookups, 16 times per step.
-        self._io = [(d, d.ctrl, d.qpos, d.qvel, d.xpos, d.xmat, self._ctrl[i]) for i, d in enumerate(self.datas)]
         self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
         # Per-env state, preallocated (rows = envs).
@@ -334,6 +342,10 @@ class HumanoidBatch:
         self.clip_times = np.zeros(n)
         self.from_default_pose = np.zeros(n, dtype=bool)
         self.physics_seconds = 0.0  # wall time of step()'s physics loop (mj_step2/1 + state copies)
+        # Cached views (MjData arrays and the batch rows never move) of what the physics loop reads and
+        # writes, as (source, destination) pairs: saves attribute lookups and indexing, N times per step.
+        self._io = [(d, (d.qpos, self.qpos[i]), (d.qvel, self.qvel[i]), (d.xpos, self.xpos[i]),
+                     (d.xmat, self.xmat[i]), (self._ctrl[i], d.ctrl)) for i, d in enumerate(self.datas)]
 
     # ------------------------------------------------------------------ resets
     def reseed(self, index: int, seed: int | None) -> None:
@@ -439,26 +451,32 @@ class HumanoidBatch:
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape != (self.num_envs, self.action_size):
             raise ValueError(f"actions must have shape {(self.num_envs, self.action_size)}, got {actions.shape}")
-        self._ctrl[:, self.actions.actuator_ids] = self.actions.targets(actions)
-        m, substeps, clock = self.model, self.substeps, time.perf_counter
-        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-        qpos, qvel, xpos, xmat = self.qpos, self.qvel, self.xpos, self.xmat
+        if self.actions.identity:
+            self.actions.targets(actions, out=self._ctrl)
+        else:
+            self._ctrl[:, self.actions.actuator_ids] = self.actions.targets(actions)
+        m, substeps, clock, copyto = self.model, self.substeps, time.perf_counter, np.copyto
+        step1, step2, step_n = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_step
         bad_pair, fall_contact, restarted = self._bad_pair, [False] * self.num_envs, [False] * self.num_envs
-        min_time = self.control_dt - 0.5 * m.opt.timestep  # every step ends at least one control step in
+        min_time = self._min_step_time
         t0 = clock()
-        for i, (d, ctrl, d_qpos, d_qvel, d_xpos, d_xmat, row_ctrl) in enumerate(self._io):
-            ctrl[:] = row_ctrl
-            for _ in range(substeps):
-                step2(m, d)
-                step1(m, d)
-            qpos[i] = d_qpos  # gather while the env's data is still in cache
-            qvel[i] = d_qvel
-            xpos[i] = d_xpos
-            xmat[i] = d_xmat
+        for i, (d, qpos_io, qvel_io, xpos_io, xmat_io, ctrl_io) in enumerate(self._io):
+            copyto(ctrl_io[1], ctrl_io[0])
+            # substeps x (mj_step2, mj_step1) in three calls: the middle substeps as mj_step's own loop
+            # (the same computations; bit-identical, tested).
+            step2(m, d)
+            if substeps > 1:
+                step_n(m, d, substeps - 1)
+            step1(m, d)
+            copyto(qpos_io[1], qpos_io[0])  # gather while the env's data is still in cache
+            copyto(qvel_io[1], qvel_io[0])
+            copyto(xpos_io[1], xpos_io[0])
+            copyto(xmat_io[1], xmat_io[0])
             if d.time < min_time:  # MuJoCo reset this MjData (bad state) during the step: its clock restarted
                 restarted[i] = True
             fall_contact[i] = bool(d.ncon) and any(bad_pair[a][b] for a, b in d.contact.geom.tolist())
         self.physics_seconds += clock() - t0
+        qpos, qvel, xpos, xmat = self.qpos, self.qvel, self.xpos, self.xmat
         self.episode_steps += 1
         cfg = self.config
 

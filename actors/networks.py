@@ -51,6 +51,12 @@ ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
     "silu": nn.SiLU,
 }
 
+_INPLACE_ACTIVATIONS: dict[type, Callable[[torch.Tensor], torch.Tensor]] = {
+    nn.ReLU: torch.relu_,
+    nn.ELU: lambda x: nn.functional.elu(x, inplace=True),
+    nn.Tanh: torch.tanh_,
+    nn.SiLU: lambda x: nn.functional.silu(x, inplace=True),
+}
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 # -log(1e-4): the cap of the bce style reward, ``-log(max(1 - sigmoid(d), 1e-4))``.
 _BCE_REWARD_CAP = -math.log(1e-4)
@@ -95,6 +101,29 @@ class MLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
+
+    def snapshot_forward(self) -> Callable[[torch.Tensor], torch.Tensor]:
+        """An inference-only ``forward`` of the current weights for 2-D inputs (no autograd).
+
+        The same operations as :meth:`forward` (``x @ W^T + b`` and the activation) on a copy of the
+        weights transposed once, without the per-module call overhead: what the rollout actors run
+        every control step on a few dozen observations, where that overhead, not the arithmetic,
+        dominates. A snapshot: build a new one after the weights change.
+        """
+        steps: list[tuple[torch.Tensor, torch.Tensor] | Callable[[torch.Tensor], torch.Tensor]] = []
+        for layer in self.net:
+            if isinstance(layer, nn.Linear):
+                steps.append((layer.weight.detach().t().contiguous(), layer.bias.detach().clone()))
+            else:
+                steps.append(_INPLACE_ACTIVATIONS[type(layer)])
+
+        def forward(x: torch.Tensor) -> torch.Tensor:
+            with torch.inference_mode():
+                for step in steps:
+                    x = torch.addmm(step[1], x, step[0]) if isinstance(step, tuple) else step(x)
+            return x
+
+        return forward
 
 
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

@@ -45,6 +45,8 @@ class RunningNormalizer:
         self.mean = np.zeros(self.size, dtype=np.float64)
         self.var = np.ones(self.size, dtype=np.float64)
         self.count = 0.0
+        self._f32_key: tuple | None = None
+        self._f32: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def std(self) -> np.ndarray:
@@ -72,8 +74,21 @@ class RunningNormalizer:
         self.var = m2 / total
         self.count = total
 
-    def normalize(self, x):
-        """Normalise numpy (returns float32) or torch (keeps dtype / device) input of shape ``(..., size)``."""
+    def _float32_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, std) as float32, cached until the statistics change (update/load assign new arrays)."""
+        key = (self.mean, self.var)
+        if self._f32_key is None or self._f32_key[0] is not key[0] or self._f32_key[1] is not key[1]:
+            self._f32 = (self.mean.astype(np.float32), self.std.astype(np.float32))
+            self._f32_key = key
+        return self._f32
+
+    def normalize(self, x, out: np.ndarray | None = None):
+        """Normalise numpy (returns float32) or torch (keeps dtype / device) input of shape ``(..., size)``.
+
+        Both paths compute in float32 with the same operations, so the rollout actors (numpy) and the
+        learner (either) see bit-identical inputs. ``out`` (numpy only, float32, the shape of ``x``)
+        receives the result without allocating (the actors' per-step path).
+        """
         if x.shape[-1] != self.size:
             raise ValueError(f"input shape {tuple(x.shape)} does not end in size {self.size}")
         if isinstance(x, torch.Tensor):
@@ -81,10 +96,15 @@ class RunningNormalizer:
             std = torch.as_tensor(self.std, dtype=x.dtype, device=x.device)
             y = (x - mean) / std
             return y if self.clip is None else torch.clamp(y, -self.clip, self.clip)
-        y = (np.asarray(x, dtype=np.float64) - self.mean) / self.std
-        if self.clip is not None:
-            y = np.clip(y, -self.clip, self.clip)
-        return y.astype(np.float32)
+        mean, std = self._float32_stats()
+        if out is None:
+            out = np.empty(np.shape(x), dtype=np.float32)
+        np.subtract(np.asarray(x, dtype=np.float32), mean, out=out)
+        np.divide(out, std, out=out)
+        if self.clip is not None:  # np.clip is several times slower than the pair on small arrays
+            np.minimum(out, self.clip, out=out)
+            np.maximum(out, -self.clip, out=out)
+        return out
 
     def state_dict(self) -> dict:
         """``{'mean': float64 array, 'var': float64 array, 'count': float}`` (copies)."""

@@ -26,7 +26,7 @@ from balancer.messages import encode_report
 
 from .env_config import EnvConfig
 from .messages import make_codec, report_of_batch, unpack_normalizer
-from .networks import ActorCritic, Discriminator, load_arrays, style_reward
+from .networks import ActorCritic, Discriminator, gaussian_log_prob, load_arrays, style_reward
 from .normalizer import RunningNormalizer
 from .vec_env import VecHumanoidEnv
 
@@ -51,6 +51,7 @@ class RolloutWorker:
         self.disc = Discriminator(self.amp_obs_size, disc_hidden, activation)
         self.obs_norm = RunningNormalizer(self.obs_size)
         self.amp_norm = RunningNormalizer(self.amp_obs_size)
+        self._policy_mean = self.policy.actor.mean_net.snapshot_forward()
         self.generator = torch.Generator().manual_seed(int(seed))
         self.versions = (-1, -1, -1)
         self.seq = 0
@@ -89,6 +90,7 @@ class RolloutWorker:
             self.policy.load_state_dict(policy_before)
             raise
         self.obs_norm, self.amp_norm = obs_norm, amp_norm
+        self._policy_mean = self.policy.actor.mean_net.snapshot_forward()
         self.versions = versions
         return versions
 
@@ -116,9 +118,9 @@ class RolloutWorker:
         policy_version, disc_version, weights_version = self.load_broadcast(broadcast)
         T, N = self.horizon, self.env.num_envs
         obs_buf = np.empty((T, N, self.obs_size), np.float32)
+        norm_buf = np.empty((T, N, self.obs_size), np.float32)  # the policy's (normalised) inputs
         act_buf = np.empty((T, N, self.action_size), np.float32)
-        logp_buf = np.empty((T, N), np.float32)
-        val_buf = np.empty((T, N), np.float32)
+        mean_buf = np.empty((T, N, self.action_size), np.float32)
         task_buf = np.empty((T, N), np.float32)
         amp_buf = np.empty((T, N, self.amp_obs_size), np.float32)
         term_buf = np.empty((T, N), bool)
@@ -126,39 +128,45 @@ class RolloutWorker:
         final_obs = np.zeros((T, N, self.obs_size), np.float32)
         episodes = dict.fromkeys(("episodes", "length_sum", "falls", "targets_reached", "return_sum",
                                   "targets_reached_steps"), 0.0)
+        policy, obs_norm, env, policy_mean = self.policy, self.obs_norm, self.env, self._policy_mean
         obs = self.obs
-        for t in range(T):
-            action, logp, value = self.policy.act(self.obs_norm.normalize(obs), generator=self.generator)
-            action_np = action.numpy()
-            next_obs, reward, terminated, truncated, info = self.env.step(action_np)
-            obs_buf[t] = obs
-            act_buf[t] = action_np
-            logp_buf[t] = logp.numpy()
-            val_buf[t] = value.numpy()
-            task_buf[t] = reward
-            amp_buf[t] = info["amp_obs"]
-            term_buf[t] = terminated
-            trunc_buf[t] = truncated
-            if truncated.any():
-                final_obs[t, truncated] = info["final_obs"][truncated]
-            done = info["done"]
-            if done.any():
-                episodes["episodes"] += float(done.sum())
-                episodes["length_sum"] += float(info["episode_length"].sum())
-                episodes["falls"] += float(info["fell"].sum())
-                episodes["targets_reached"] += float(info["episode_targets_reached"].sum())
-                episodes["return_sum"] += float(info["episode_return"].sum())
-            episodes["targets_reached_steps"] += float(info["target_reached"].sum())
-            obs = next_obs
-        self.obs = obs
+        # Only the action mean runs per control step. The action noise of the whole batch is drawn at
+        # once; values, log-probs and style rewards are batched over all T x N transitions after the
+        # rollout (the same functions of the same inputs, one call instead of T: the per-step torch
+        # calls, not their arithmetic, are what costs at N = 16-32).
+        with torch.inference_mode():
+            noise = torch.randn((T, N, self.action_size), generator=self.generator)
+            std = torch.exp(policy.actor.log_std)
+            actions, means = torch.from_numpy(act_buf), torch.from_numpy(mean_buf)
+            for t in range(T):
+                obs_buf[t] = obs
+                means[t] = policy_mean(torch.from_numpy(obs_norm.normalize(obs, out=norm_buf[t])))
+                torch.addcmul(means[t], std, noise[t], out=actions[t])
+                obs, reward, terminated, truncated, info = env.step(act_buf[t])
+                task_buf[t] = reward
+                amp_buf[t] = info["amp_obs"]
+                term_buf[t] = terminated
+                trunc_buf[t] = truncated
+                if truncated.any():
+                    final_obs[t, truncated] = info["final_obs"][truncated]
+                done = info["done"]
+                if done.any():
+                    episodes["episodes"] += float(done.sum())
+                    episodes["length_sum"] += float(info["episode_length"].sum())
+                    episodes["falls"] += float(info["fell"].sum())
+                    episodes["targets_reached"] += float(info["episode_targets_reached"].sum())
+                    episodes["return_sum"] += float(info["episode_return"].sum())
+                episodes["targets_reached_steps"] += float(info["target_reached"].sum())
+            self.obs = obs
 
-        with torch.no_grad():
+            logp_buf = gaussian_log_prob(means, policy.actor.log_std, actions).numpy()
+            val_buf = policy.critic(torch.from_numpy(norm_buf.reshape(T * N, -1))).reshape(T, N).numpy()
             logits = self.disc(self.amp_norm.normalize(torch.from_numpy(amp_buf.reshape(T * N, -1))))
             style = style_reward(logits, self.style_form).reshape(T, N).numpy().astype(np.float32)
             final_values = np.zeros((T, N), np.float32)
             if trunc_buf.any():
-                final_values[trunc_buf] = self.policy.value(self.obs_norm.normalize(final_obs[trunc_buf])).numpy()
-            last_values = self.policy.value(self.obs_norm.normalize(obs)).numpy().astype(np.float32)
+                final_values[trunc_buf] = policy.value(obs_norm.normalize(final_obs[trunc_buf])).numpy()
+            last_values = policy.value(obs_norm.normalize(obs)).numpy().astype(np.float32)
         if not (np.all(np.isfinite(style)) and np.all(np.isfinite(task_buf))):
             raise FloatingPointError(f"actor {self.actor_id}: non-finite rewards under policy version "
                                      f"{policy_version} / discriminator version {disc_version}")

@@ -90,6 +90,36 @@ def test_action_map_does_not_assume_actuator_order():
 
 # ---------------------------------------------------------------------------------- stability
 
+@pytest.mark.parametrize("substeps", [1, 4])
+def test_control_step_equals_plain_mj_step_per_substep(substeps):
+    """The engine's physics loop (mj_step2, mj_step(nstep), mj_step1) is bit-identical to one mj_step per
+    substep with the PD targets as controls."""
+    import mujoco
+
+    config = EnvConfig(sim_hz=30 * substeps, control_hz=30)
+    venv = VecHumanoidEnv(config, 3, seed=1)
+    venv.reset()
+    b = venv.batch
+    shadows = []
+    for d in b.datas:
+        shadow = mujoco.MjData(b.model)
+        mujoco.mj_copyData(shadow, b.model, d)
+        shadows.append(shadow)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        actions = rng.uniform(-1, 1, size=(3, venv.action_size))
+        b.step(actions)
+        targets = b.actions.targets(actions)
+        for i, shadow in enumerate(shadows):
+            shadow.ctrl[b.actions.actuator_ids] = targets[i]
+            for _ in range(substeps):
+                mujoco.mj_step(b.model, shadow)
+            mujoco.mj_kinematics(b.model, shadow)
+            np.testing.assert_array_equal(b.qpos[i], shadow.qpos)
+            np.testing.assert_array_equal(b.qvel[i], shadow.qvel)
+            np.testing.assert_array_equal(b.xpos[i], shadow.xpos)
+
+
 @pytest.mark.parametrize("config", [EnvConfig(), EnvConfig(fall_height=0.0, fall_on_contact=False)],
                          ids=["with-falls", "no-falls-full-episodes"])
 def test_random_actions_stay_finite_and_bounded(config):

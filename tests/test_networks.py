@@ -181,3 +181,36 @@ def test_normalizer_clip_state_round_trip_and_errors():
         norm.update(np.array([[np.nan, 0.0]]))
     with pytest.raises(ValueError):
         RunningNormalizer(3).load_state_dict(norm.state_dict())
+
+
+@pytest.mark.parametrize("activation", ["relu", "elu", "tanh", "silu"])
+def test_snapshot_forward_equals_the_module_and_is_a_snapshot(activation):
+    torch.manual_seed(0)
+    mlp = MLP(7, 3, (16, 8), activation)
+    x = torch.randn(5, 7)
+    fast = mlp.snapshot_forward()
+    with torch.no_grad():
+        expected = mlp(x)
+    torch.testing.assert_close(fast(x), expected, rtol=1e-6, atol=1e-7)
+    with torch.no_grad():
+        for p in mlp.parameters():
+            p.add_(1.0)
+    torch.testing.assert_close(fast(x), expected, rtol=1e-6, atol=1e-7)  # old weights kept
+    with torch.no_grad():
+        torch.testing.assert_close(mlp.snapshot_forward()(x), mlp(x), rtol=1e-6, atol=1e-7)
+
+
+def test_normalizer_numpy_and_torch_paths_are_bit_identical_and_out_is_filled():
+    rng = np.random.default_rng(1)
+    norm = RunningNormalizer(6, clip=2.0)
+    norm.update(rng.normal(1.0, 3.0, size=(50, 6)))
+    x = rng.normal(0.0, 5.0, size=(9, 6)).astype(np.float32)
+    y = norm.normalize(x)
+    assert y.dtype == np.float32
+    np.testing.assert_array_equal(y, norm.normalize(torch.from_numpy(x)).numpy())
+    out = np.empty_like(y)
+    assert norm.normalize(x, out=out) is out
+    np.testing.assert_array_equal(out, y)
+    norm.update(rng.normal(-4.0, 1.0, size=(50, 6)))  # new statistics are used, not a stale cache
+    np.testing.assert_array_equal(norm.normalize(x), norm.normalize(torch.from_numpy(x)).numpy())
+    assert not np.array_equal(norm.normalize(x), y)

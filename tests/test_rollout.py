@@ -113,3 +113,27 @@ def test_bad_broadcast_is_rejected_whole():
     for k, v in w.policy.state_dict().items():
         assert (v == before[k]).all()
     assert w.versions == (1, 101, 1)
+
+
+def test_batched_log_probs_values_and_style_match_the_networks():
+    """The actor computes log-probs, values and style rewards once per batch (not per step): they must
+    equal what the networks give for the stored (normalised) observations and actions."""
+    import torch
+
+    from actors.networks import style_reward
+
+    worker = _worker(seed=2)
+    codec = make_codec()
+    batch = codec.decode(worker.sample(_broadcast(codec, worker.sizes(), seed=3))[0])
+    obs = torch.from_numpy(worker.obs_norm.normalize(batch["obs"]))
+    actions = torch.from_numpy(np.array(batch["actions"]))
+    with torch.no_grad():
+        log_prob, _, value = worker.policy.evaluate(obs, actions)
+        style = style_reward(worker.disc(worker.amp_norm.normalize(torch.from_numpy(np.array(batch["amp_obs"])))))
+    np.testing.assert_allclose(batch["log_probs"], log_prob.numpy(), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(batch["values"], value.numpy(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(batch["style_rewards"], style.numpy(), rtol=1e-5, atol=1e-6)
+    # The sampled actions spread around the policy mean with the policy's std (noise drawn per batch).
+    with torch.no_grad():
+        z = (actions - worker.policy.actor(obs)) / torch.exp(worker.policy.actor.log_std)
+    assert abs(float(z.mean())) < 0.1 and abs(float(z.std()) - 1.0) < 0.1

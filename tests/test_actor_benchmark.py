@@ -1,0 +1,44 @@
+"""The actor benchmark (`phased-amp bench actors`): it measures the default preset's actor, its figures
+are consistent with each other, and the physics replay takes only valid recorded states. Speed itself
+is not asserted (the machine running the suite is shared)."""
+import numpy as np
+import pytest
+
+from actors import benchmark
+from actors.benchmark_physics import PhysicsReplay
+from actors.env import prepare_model
+from actors.env_config import EnvConfig
+from learner.config import preset_config
+
+
+def test_benchmark_measures_the_default_presets_actor():
+    cfg = preset_config("default", iterations=10)
+    assert benchmark.NUM_ENVS == cfg.run.envs_per_actor
+    assert benchmark.HORIZON == cfg.run.horizon
+    assert benchmark.HIDDEN == tuple(cfg.network.policy_hidden) == tuple(cfg.network.disc_hidden)
+    assert benchmark.INIT_LOG_STD == cfg.network.init_log_std
+
+
+def test_physics_replay_rejects_states_of_the_wrong_size():
+    model = prepare_model(EnvConfig())
+    with pytest.raises(ValueError, match="states must be"):
+        PhysicsReplay(model, np.zeros((4, 3)), substeps=4)
+    with pytest.raises(ValueError, match="states must be"):
+        PhysicsReplay(model, np.zeros((0, 10)), substeps=4)
+
+
+def test_actor_benchmark_figures_are_consistent(ray_local):
+    r = benchmark.run_benchmark(seconds=0.3, rounds=1)
+    assert all(isinstance(v, float) and np.isfinite(v) for v in r.values())
+    n, substeps = benchmark.NUM_ENVS, EnvConfig().substeps
+    physics_s = n * substeps / r["physics_actor_states_mj_steps_per_s"]
+    assert r["physics_ms_per_control_step"] == pytest.approx(physics_s * 1e3)
+    assert r["limit_control_steps_per_s"] == pytest.approx(n / (physics_s + r["net_ms_per_control_step"] / 1e3))
+    assert r["actor_efficiency"] == pytest.approx(r["actor_control_steps_per_s"] / r["limit_control_steps_per_s"])
+    assert r["actor_efficiency_random_action_states"] == pytest.approx(
+        r["actor_control_steps_per_s"] / r["limit_random_action_states_control_steps_per_s"])
+    assert r["scaling_2_actors"] == pytest.approx(r["actors2_control_steps_per_s"] / r["actor_control_steps_per_s"])
+    # The actor cannot beat the limit by much, nor be absurdly far below it on any machine.
+    assert 0.2 < r["actor_efficiency"] < 1.2
+    # Its MuJoCo loop takes at least the bare replay's time on the same kind of states (within noise).
+    assert r["actor_physics_ms_per_control_step"] > 0.7 * r["physics_ms_per_control_step"]
