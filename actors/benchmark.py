@@ -20,7 +20,9 @@ Everything is measured in one run, side by side, on this machine, for the defaul
   next call queued so the actor never waits for the driver;
 - ``actor_efficiency`` = actor / limit (target >= 0.8), ``actor_efficiency_random_action_states``
   against the random-action limit; ``scaling_2_actors`` = 2 actors' total / 1 actor's (target >= 1.8
-  on 2 cores);
+  on 2 cores). The parts are measured in ``ROUNDS`` alternating rounds and the two target ratios are
+  medians of the per-round ratios (``*_min`` / ``*_max`` beside them): this machine is shared, and a
+  burst of load from elsewhere can hit one part of one round;
 - ``actor_physics_ms_per_control_step``: the MuJoCo loop time the actor itself reports
   (``physics_seconds`` of its batches, including its state copies and fall checks).
 """
@@ -48,7 +50,7 @@ HORIZON = 32
 HIDDEN = (256, 256)
 INIT_LOG_STD = -2.9
 RECORDED_CONTROL_STEPS = 256  # control steps of NUM_ENVS envs whose states the physics replay uses
-ROUNDS = 3  # alternating measuring rounds
+ROUNDS = 5  # alternating measuring rounds
 
 
 def _broadcast(worker_sizes: dict) -> bytes:
@@ -143,7 +145,8 @@ def _actors_run(broadcast_ref, actors: list, seconds: float, steps_per_call: int
 def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float]:
     """Flat dict of floats (module docstring). The limit's parts and the actors are measured in
     ``rounds`` alternating rounds, so that load from other processes on this machine hits both alike;
-    ``seconds`` is about the time of each part in all."""
+    ratios are per-round medians. ``seconds`` is about the time of each limit part in all (each actor
+    part takes three times as long)."""
     env_config = EnvConfig().to_dict()
     substeps = EnvConfig().substeps
     physics = physics_benchmark(seconds=seconds)
@@ -160,8 +163,7 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
                  configure_logging=False)
-    totals = dict.fromkeys(("mj_steps", "mj_s", "net_steps", "net_s", "one_steps", "one_s", "two_steps",
-                            "two_s"), 0.0)
+    rounds_out: list[dict[str, float]] = []
     physics_in_actor: list[float] = []
     try:
         ref = ray.put(data)
@@ -170,24 +172,33 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
         actors = [make(0), make(1)]
         part = max(float(seconds), 0.05) / rounds
         for _ in range(rounds):
-            for key, (count, elapsed) in (("mj", replay.run(part)), ("net", networks.run(part)),
-                                          ("one", _actors_run(ref, actors[:1], 2 * part, physics=physics_in_actor)),
-                                          ("two", _actors_run(ref, actors, 2 * part))):
-                totals[f"{key}_steps"] += count
-                totals[f"{key}_s"] += elapsed
+            mj_steps, mj_s = replay.run(part)
+            net_steps, net_time = networks.run(part)
+            one_steps, one_s = _actors_run(ref, actors[:1], 3 * part, physics=physics_in_actor)
+            two_steps, two_s = _actors_run(ref, actors, 3 * part)
+            rounds_out.append({"mj_per_s": mj_steps / mj_s, "net_s": net_time / net_steps,
+                               "one": one_steps / one_s, "two": two_steps / two_s})
         for a in actors:
             ray.kill(a)
     finally:
         if started:
             ray.shutdown()
-    mj_actor_states = totals["mj_steps"] / totals["mj_s"]
-    net_s = totals["net_s"] / totals["net_steps"]
+
+    def limit_of(mj_per_s: float, net_s: float) -> float:
+        return NUM_ENVS / (NUM_ENVS * substeps / mj_per_s + net_s)
+
+    # This machine is shared: a burst of load from elsewhere can hit one part of one round. Each
+    # round gives its own ratios; the figures are their medians (min and max reported beside them).
+    efficiency = [r["one"] / limit_of(r["mj_per_s"], r["net_s"]) for r in rounds_out]
+    scaling = [r["two"] / r["one"] for r in rounds_out]
+    mj_actor_states = float(np.median([r["mj_per_s"] for r in rounds_out]))
+    net_s = float(np.median([r["net_s"] for r in rounds_out]))
     physics_s = NUM_ENVS * substeps / mj_actor_states
     physics_random_s = NUM_ENVS * substeps / physics["physics_mj_steps_per_s"]
-    limit = NUM_ENVS / (physics_s + net_s)
+    limit = limit_of(mj_actor_states, net_s)
     limit_random = NUM_ENVS / (physics_random_s + net_s)
-    one = totals["one_steps"] / totals["one_s"]
-    two = totals["two_steps"] / totals["two_s"]
+    one = float(np.median([r["one"] for r in rounds_out]))
+    two = float(np.median([r["two"] for r in rounds_out]))
     return {
         **physics,
         "physics_actor_states_mj_steps_per_s": mj_actor_states,
@@ -199,7 +210,12 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
         "actor_control_steps_per_s": one,
         "actors2_control_steps_per_s": two,
         "actor_physics_ms_per_control_step": 1e3 * sum(physics_in_actor) / (len(physics_in_actor) * HORIZON),
-        "actor_efficiency": one / limit,
+        "actor_efficiency": float(np.median(efficiency)),
+        "actor_efficiency_min": min(efficiency),
+        "actor_efficiency_max": max(efficiency),
         "actor_efficiency_random_action_states": one / limit_random,
-        "scaling_2_actors": two / one,
+        "scaling_2_actors": float(np.median(scaling)),
+        "scaling_2_actors_min": min(scaling),
+        "scaling_2_actors_max": max(scaling),
+        "rounds": float(rounds),
     }

@@ -31,6 +31,12 @@ from .normalizer import RunningNormalizer
 from .vec_env import VecHumanoidEnv
 
 
+#: The batch's ``episodes`` figures and the VecHumanoidEnv totals they are differences of.
+_EPISODE_TOTALS = {"episodes": "episodes", "length_sum": "episode_steps", "falls": "falls",
+                   "targets_reached": "episode_targets_reached", "return_sum": "episode_return",
+                   "targets_reached_steps": "targets_reached"}
+
+
 class RolloutWorker:
     """One actor's envs, policy and discriminator snapshot (see module docstring)."""
 
@@ -126,8 +132,7 @@ class RolloutWorker:
         term_buf = np.empty((T, N), bool)
         trunc_buf = np.empty((T, N), bool)
         final_obs = np.zeros((T, N, self.obs_size), np.float32)
-        episodes = dict.fromkeys(("episodes", "length_sum", "falls", "targets_reached", "return_sum",
-                                  "targets_reached_steps"), 0.0)
+        totals_before = self.env.totals()
         policy, obs_norm, env, policy_mean = self.policy, self.obs_norm, self.env, self._policy_mean
         obs = self.obs
         # Only the action mean runs per control step. The action noise of the whole batch is drawn at
@@ -149,15 +154,10 @@ class RolloutWorker:
                 trunc_buf[t] = truncated
                 if truncated.any():
                     final_obs[t, truncated] = info["final_obs"][truncated]
-                done = info["done"]
-                if done.any():
-                    episodes["episodes"] += float(done.sum())
-                    episodes["length_sum"] += float(info["episode_length"].sum())
-                    episodes["falls"] += float(info["fell"].sum())
-                    episodes["targets_reached"] += float(info["episode_targets_reached"].sum())
-                    episodes["return_sum"] += float(info["episode_return"].sum())
-                episodes["targets_reached_steps"] += float(info["target_reached"].sum())
             self.obs = obs
+            totals = self.env.totals()
+            # Episodes that ended in this batch, from the env's running totals.
+            episodes = {key: float(totals[total] - totals_before[total]) for key, total in _EPISODE_TOTALS.items()}
 
             logp_buf = gaussian_log_prob(means, policy.actor.log_std, actions).numpy()
             val_buf = policy.critic(torch.from_numpy(norm_buf.reshape(T * N, -1))).reshape(T, N).numpy()

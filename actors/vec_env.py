@@ -47,9 +47,16 @@ class VecHumanoidEnv:
         self.amp_obs_size = self.batch.amp_obs_size
         self.observation_layout = self.batch.observation_layout
         self.joint_names = self.batch.actions.joint_names
-        self._totals = dict.fromkeys(
-            ("steps", "episodes", "falls", "truncations", "unstable", "targets_reached", "episode_steps"), 0)
+        self._totals = self._zero_totals()
         self._needs_reset = True
+
+    @staticmethod
+    def _zero_totals() -> dict[str, float | int]:
+        totals: dict[str, float | int] = dict.fromkeys(
+            ("steps", "episodes", "falls", "truncations", "unstable", "targets_reached", "episode_steps",
+             "episode_targets_reached"), 0)
+        totals["episode_return"] = 0.0
+        return totals
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -92,6 +99,8 @@ class VecHumanoidEnv:
             t["truncations"] += int(np.count_nonzero(truncated))
             t["unstable"] += int(np.count_nonzero(unstable))
             t["episode_steps"] += int(ep_len.sum())
+            t["episode_targets_reached"] += int(ep_targets.sum())
+            t["episode_return"] += float(ep_ret.sum())
             b.reset_envs(idx)
         else:
             ep_len = np.zeros(self.num_envs, dtype=np.int64)
@@ -148,13 +157,23 @@ class VecHumanoidEnv:
         for i, d in enumerate(b.datas):
             mujoco.mj_setState(m, d, physics[i], self._MJ_STATE)
             mujoco.mj_step1(m, d)  # the engine keeps kinematics/contacts of the current state (env.py)
-        self._totals = {k: type(self._totals[k])(v) for k, v in state["totals"].items()}
+        totals = self._zero_totals()  # a state saved before a total existed starts it at 0
+        totals.update({k: type(totals[k])(v) for k, v in state["totals"].items() if k in totals})
+        self._totals = totals
         self._needs_reset = bool(state["needs_reset"])
+
+    def totals(self) -> dict[str, float | int]:
+        """Raw running totals since construction (a copy): steps, episodes, falls, truncations, unstable,
+        targets_reached (this step's reaches, summed), and over finished episodes: episode_steps,
+        episode_targets_reached, episode_return."""
+        return dict(self._totals)
 
     def stats(self) -> dict[str, float]:
         """Running totals since construction: steps, episodes, falls, truncations, unstable,
         targets_reached, plus mean_episode_length and fall_rate (falls / episodes)."""
         t = dict(self._totals)
+        t.pop("episode_targets_reached")
+        t.pop("episode_return")
         episodes = max(1, t["episodes"])
         t["mean_episode_length"] = t.pop("episode_steps") / episodes
         t["fall_rate"] = t["falls"] / episodes

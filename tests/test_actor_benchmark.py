@@ -28,16 +28,18 @@ def test_physics_replay_rejects_states_of_the_wrong_size():
 
 
 def test_actor_benchmark_figures_are_consistent(ray_local):
-    r = benchmark.run_benchmark(seconds=0.3, rounds=1)
+    r = benchmark.run_benchmark(seconds=0.3, rounds=2)
     assert all(isinstance(v, float) and np.isfinite(v) for v in r.values())
     n, substeps = benchmark.NUM_ENVS, EnvConfig().substeps
     physics_s = n * substeps / r["physics_actor_states_mj_steps_per_s"]
     assert r["physics_ms_per_control_step"] == pytest.approx(physics_s * 1e3)
     assert r["limit_control_steps_per_s"] == pytest.approx(n / (physics_s + r["net_ms_per_control_step"] / 1e3))
-    assert r["actor_efficiency"] == pytest.approx(r["actor_control_steps_per_s"] / r["limit_control_steps_per_s"])
     assert r["actor_efficiency_random_action_states"] == pytest.approx(
         r["actor_control_steps_per_s"] / r["limit_random_action_states_control_steps_per_s"])
-    assert r["scaling_2_actors"] == pytest.approx(r["actors2_control_steps_per_s"] / r["actor_control_steps_per_s"])
+    # Medians of per-round ratios lie within their rounds' range.
+    assert r["actor_efficiency_min"] <= r["actor_efficiency"] <= r["actor_efficiency_max"]
+    assert r["scaling_2_actors_min"] <= r["scaling_2_actors"] <= r["scaling_2_actors_max"]
+    assert r["rounds"] == 2
     # The actor cannot beat the limit by much, nor be absurdly far below it on any machine.
     assert 0.2 < r["actor_efficiency"] < 1.2
     # Its MuJoCo loop takes at least the bare replay's time on the same kind of states (within noise).
