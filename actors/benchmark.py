@@ -63,17 +63,15 @@ def _broadcast(worker_sizes: dict) -> bytes:
                             disc_version=1, weights_version=1, w_task=0.5, w_style=0.5)
 
 
-def _actor_states(env_config: dict, broadcast: bytes, control_steps: int) -> np.ndarray:
-    """MuJoCo integration states (rows) of every env before each of ``control_steps`` control steps of
-    a rollout actor sampling with ``broadcast``'s policy (one-step batches, so every state is seen)."""
-    recorder = RolloutWorker("bench-recorder", env_config, num_envs=NUM_ENVS, horizon=1, seed=1,
-                             policy_hidden=HIDDEN, disc_hidden=HIDDEN)
+def _actor_states(recorder: RolloutWorker, broadcast: bytes, control_steps: int) -> np.ndarray:
+    """MuJoCo integration states (rows) of every env of ``recorder`` (a one-step-horizon worker, so every
+    state is seen) before each of ``control_steps`` control steps sampled with ``broadcast``'s policy."""
     recorder.sample(broadcast)  # loads the policy
     rows = []
     for _ in range(control_steps):
         rows.append(recorder.env.get_state()["physics"])
         recorder.sample(broadcast)
-    return np.concatenate(rows), recorder.env.batch.model
+    return np.concatenate(rows)
 
 
 class _BareNetworks:
@@ -150,12 +148,12 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
     env_config = EnvConfig().to_dict()
     substeps = EnvConfig().substeps
     physics = physics_benchmark(seconds=seconds)
-    local = RolloutWorker("bench", env_config, num_envs=NUM_ENVS, horizon=HORIZON, seed=0,
-                          policy_hidden=HIDDEN, disc_hidden=HIDDEN)
-    sizes = local.sizes()
+    recorder = RolloutWorker("bench-recorder", env_config, num_envs=NUM_ENVS, horizon=1, seed=1,
+                             policy_hidden=HIDDEN, disc_hidden=HIDDEN)
+    sizes = recorder.sizes()
     data = _broadcast(sizes)
-    states, model = _actor_states(env_config, data, RECORDED_CONTROL_STEPS)
-    replay = PhysicsReplay(model, states, substeps, num_datas=NUM_ENVS)
+    states = _actor_states(recorder, data, RECORDED_CONTROL_STEPS)
+    replay = PhysicsReplay(recorder.env.batch.model, states, substeps, num_datas=NUM_ENVS)
     networks = _BareNetworks(sizes)
 
     started = not ray.is_initialized()

@@ -139,19 +139,12 @@ class _RawPhysics:
         return float(steps), timed
 
 
-def replay_mj_steps_per_s(model: mujoco.MjModel, states: np.ndarray, substeps: int, seconds: float,
-                          num_datas: int = NUM_ENVS) -> float:
-    """Raw ``mj_step``/s of ``model`` from recorded states (rows of ``mj_getState(mjSTATE_INTEGRATION)``:
-    state, controls and solver warm start), ``substeps`` steps from each, over ``num_datas`` MjData in
-    turn (the env's memory pattern). Only the ``mj_step`` calls are timed; the rows are cycled until
-    about ``seconds`` have been spent."""
-    steps, timed = PhysicsReplay(model, states, substeps, num_datas).run(seconds)
-    return steps / timed
-
-
 class PhysicsReplay:
-    """The measuring loop of :func:`replay_mj_steps_per_s`, resumable: ``run`` continues with the next
-    recorded state, so several short runs (interleaved with other measurements) cover the states once."""
+    """Raw ``mj_step`` of ``model`` from recorded states (rows of ``mj_getState(mjSTATE_INTEGRATION)``:
+    state, controls and solver warm start), ``substeps`` steps from each, over ``num_datas`` MjData in
+    turn (the env's memory pattern). Only the ``mj_step`` calls are timed. Resumable: each ``run``
+    continues with the next recorded state, so short runs interleaved with other measurements cycle
+    through the states."""
 
     def __init__(self, model: mujoco.MjModel, states: np.ndarray, substeps: int, num_datas: int = NUM_ENVS):
         spec = mujoco.mjtState.mjSTATE_INTEGRATION

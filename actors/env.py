@@ -320,8 +320,6 @@ class HumanoidBatch:
 
         self.datas = [mujoco.MjData(m) for _ in range(n)]
         self._ctrl = np.zeros((n, m.nu))
-        # Cached views (MjData arrays never move) of what the physics loop reads and writes: saves the
-        # attribute lookups, 16 times per step.
         self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
         # Per-env state, preallocated (rows = envs).
