@@ -32,21 +32,23 @@ def task_reward(root_xy, root_vel_xy, target_xy, v_star) -> np.ndarray:
 
 
 def reward_and_distance(root_xy, root_vel_xy, target_xy, v_star) -> tuple[np.ndarray, np.ndarray]:
-    """(r_task, d): the reward of task_reward and the horizontal distance d to the target."""
-    root_xy = np.asarray(root_xy, dtype=float)
-    target_xy = np.asarray(target_xy, dtype=float)
-    vel = np.asarray(root_vel_xy, dtype=float)
-    dx = target_xy[..., 0] - root_xy[..., 0]
-    dy = target_xy[..., 1] - root_xy[..., 1]
-    d2 = dx * dx + dy * dy
+    """(r_task, d): the reward of task_reward and the horizontal distance d to the target.
+
+    Written with few numpy calls (the env calls it every control step for all its envs, where each call
+    costs more than its arithmetic)."""
+    delta = np.subtract(target_xy, root_xy, dtype=float)
+    sq = delta * delta
+    d2 = sq[..., 0] + sq[..., 1]
     dist = np.sqrt(d2)
+    along = delta * root_vel_xy
+    towards = along[..., 0] + along[..., 1]  # |d| (u.v)
     away = dist > _EPS
-    all_away = bool(np.all(away))
-    speed_towards = (dx * vel[..., 0] + dy * vel[..., 1]) / (dist if all_away else np.where(away, dist, 1.0))  # u.v
-    shortfall = np.maximum(v_star - speed_towards, 0.0)
-    vel_term = np.exp(-shortfall * shortfall)
-    if not all_away:
-        vel_term = np.where(away, vel_term, 1.0)
+    if away.all():
+        shortfall = np.maximum(v_star - towards / dist, 0.0)
+        vel_term = np.exp(-shortfall * shortfall)
+    else:  # on the target: u undefined, the velocity term is 1 there
+        shortfall = np.maximum(v_star - towards / np.where(away, dist, 1.0), 0.0)
+        vel_term = np.where(away, np.exp(-shortfall * shortfall), 1.0)
     return POSITION_WEIGHT * np.exp(-POSITION_SCALE * d2) + VELOCITY_WEIGHT * vel_term, dist
 
 
