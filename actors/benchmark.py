@@ -194,7 +194,7 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
     physics_s = NUM_ENVS * substeps / mj_actor_states
     physics_random_s = NUM_ENVS * substeps / physics["physics_mj_steps_per_s"]
     limit = limit_of(mj_actor_states, net_s)
-    limit_random = NUM_ENVS / (physics_random_s + net_s)
+    limit_random = limit_of(physics["physics_mj_steps_per_s"], net_s)
     one = float(np.median([r["one"] for r in rounds_out]))
     two = float(np.median([r["two"] for r in rounds_out]))
     return {

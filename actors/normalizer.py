@@ -45,8 +45,7 @@ class RunningNormalizer:
         self.mean = np.zeros(self.size, dtype=np.float64)
         self.var = np.ones(self.size, dtype=np.float64)
         self.count = 0.0
-        self._f32_key: tuple | None = None
-        self._f32: tuple[np.ndarray, np.ndarray] | None = None
+        self._f32: tuple[np.ndarray, np.ndarray] | None = None  # (mean, std) as float32; None = stale
 
     @property
     def std(self) -> np.ndarray:
@@ -73,13 +72,12 @@ class RunningNormalizer:
         self.mean = self.mean + delta * (n / total)
         self.var = m2 / total
         self.count = total
+        self._f32 = None
 
     def _float32_stats(self) -> tuple[np.ndarray, np.ndarray]:
-        """(mean, std) as float32, cached until the statistics change (update/load assign new arrays)."""
-        key = (self.mean, self.var)
-        if self._f32_key is None or self._f32_key[0] is not key[0] or self._f32_key[1] is not key[1]:
+        """(mean, std) as float32, computed once after each change of the statistics."""
+        if self._f32 is None:
             self._f32 = (self.mean.astype(np.float32), self.std.astype(np.float32))
-            self._f32_key = key
         return self._f32
 
     def normalize(self, x, out: np.ndarray | None = None):
@@ -119,3 +117,4 @@ class RunningNormalizer:
         if count < 0 or np.any(var < 0) or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
             raise ValueError("invalid normaliser state (negative count/var or non-finite values)")
         self.mean, self.var, self.count = mean, var, count
+        self._f32 = None
