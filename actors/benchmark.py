@@ -50,7 +50,7 @@ HORIZON = 32
 HIDDEN = (256, 256)
 INIT_LOG_STD = -2.9
 RECORDED_CONTROL_STEPS = 256  # control steps of NUM_ENVS envs whose states the physics replay uses
-ROUNDS = 5  # alternating measuring rounds
+ROUNDS = 7  # alternating measuring rounds (medians of 7: this machine is shared and noisy)
 
 
 def _broadcast(worker_sizes: dict) -> bytes:

@@ -60,6 +60,7 @@ class RolloutWorker:
         self._policy_mean = self.policy.actor.mean_net.snapshot_forward()
         self.generator = torch.Generator().manual_seed(int(seed))
         self.versions = (-1, -1, -1)
+        self._applied_broadcast: bytes | None = None
         self.seq = 0
         self._balancer = None
         self._balancer_name, self._balancer_namespace = balancer_name, balancer_namespace
@@ -80,7 +81,12 @@ class RolloutWorker:
         self._balancer = None
 
     def load_broadcast(self, data: bytes) -> tuple[int, int, int]:
-        """Decode and apply a broadcast; nothing is applied unless all of it is valid."""
+        """Decode and apply a broadcast; nothing is applied unless all of it is valid.
+
+        The learner hands every batch of a step the same broadcast: a message equal, byte for byte, to
+        the one applied last is not decoded again (comparing costs a tenth of decoding)."""
+        if self._applied_broadcast is not None and data == self._applied_broadcast:
+            return self.versions
         msg = self.codec.decode(data, expect="broadcast")
         versions = (msg["policy_version"], msg["disc_version"], msg["weights_version"])
         if versions == self.versions:
@@ -98,6 +104,7 @@ class RolloutWorker:
         self.obs_norm, self.amp_norm = obs_norm, amp_norm
         self._policy_mean = self.policy.actor.mean_net.snapshot_forward()
         self.versions = versions
+        self._applied_broadcast = bytes(data)  # a copy only if the caller passed a mutable buffer
         return versions
 
     def get_state(self) -> dict[str, Any]:
@@ -115,6 +122,7 @@ class RolloutWorker:
         self.seq = int(state["seq"])
         self.generator.set_state(torch.from_numpy(np.array(state["generator"], dtype=np.uint8)))
         self.versions = (-1, -1, -1)
+        self._applied_broadcast = None
 
     # ------------------------------------------------------------------ sampling
     def sample(self, broadcast: bytes) -> tuple[bytes, Any]:

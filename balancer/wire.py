@@ -135,8 +135,10 @@ class Array:
         if not isinstance(value, np.ndarray):
             raise WireError(f"{where}: expected numpy.ndarray, got {_tname(value)}")
         arr = _check_array(where, value, self.dtype, self.shape, dims, self.finite)
+        # A memoryview of the array's own bytes: msgpack copies it once into the message (tobytes()
+        # would add a second copy, which dominated the encoding of a rollout batch).
         return {"dtype": self.dtype.str, "shape": list(arr.shape),
-                "data": np.ascontiguousarray(arr, dtype=self.dtype).tobytes()}
+                "data": memoryview(np.ascontiguousarray(arr, dtype=self.dtype).reshape(-1).view(np.uint8))}
 
     def decode(self, where: str, obj: Any, dims: dict) -> np.ndarray:
         arr = _array_from_wire(where, obj, self.dtype)

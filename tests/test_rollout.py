@@ -115,6 +115,28 @@ def test_bad_broadcast_is_rejected_whole():
     assert w.versions == (1, 101, 1)
 
 
+def test_a_repeated_broadcast_is_not_decoded_again_and_a_new_one_is(monkeypatch):
+    """The learner sends every batch of a step the same bytes: the actor skips decoding those, and only
+    those (a new version, or a corrupt message after a good one, still goes through the decoder)."""
+    w = _worker()
+    codec = make_codec()
+    first, second = _broadcast(codec, w.sizes(), version=1), _broadcast(codec, w.sizes(), version=2)
+    assert w.load_broadcast(first) == (1, 101, 1)
+    decodes = []
+    real_decode = w.codec.decode
+    monkeypatch.setattr(w.codec, "decode", lambda *a, **k: decodes.append(1) or real_decode(*a, **k))
+    assert w.load_broadcast(bytes(bytearray(first))) == (1, 101, 1)   # equal bytes, another object
+    assert decodes == []
+    with pytest.raises(WireError):
+        w.load_broadcast(first[:-1])                                  # differs: decoded, rejected
+    assert w.load_broadcast(second) == (2, 102, 1)
+    assert len(decodes) == 2
+    # After a restore the actor forgets what it applied: the next broadcast is decoded and applied.
+    w.set_state(w.get_state())
+    assert w.load_broadcast(second) == (2, 102, 1)
+    assert len(decodes) == 3
+
+
 def test_batched_log_probs_values_and_style_match_the_networks():
     """The actor computes log-probs, values and style rewards once per batch (not per step): they must
     equal what the networks give for the stored (normalised) observations and actions."""
