@@ -51,6 +51,7 @@ HIDDEN = (256, 256)
 INIT_LOG_STD = -2.9
 RECORDED_CONTROL_STEPS = 256  # control steps of NUM_ENVS envs whose states the physics replay uses
 ROUNDS = 7  # alternating measuring rounds (medians of 7: this machine is shared and noisy)
+ROUND_SHARE = 5  # each round measures each limit part for seconds / ROUND_SHARE
 
 
 def _broadcast(worker_sizes: dict) -> bytes:
@@ -143,7 +144,7 @@ def _actors_run(broadcast_ref, actors: list, seconds: float, steps_per_call: int
 def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float]:
     """Flat dict of floats (module docstring). The limit's parts and the actors are measured in
     ``rounds`` alternating rounds, so that load from other processes on this machine hits both alike;
-    ratios are per-round medians. Each round measures each limit part for ``seconds`` / 5 and each
+    ratios are per-round medians. Each round measures each limit part for ``seconds`` / ROUND_SHARE and each
     actor part for three times that (about 9 batches of one actor at the default 2 s); more rounds
     take proportionally longer."""
     env_config = EnvConfig().to_dict()
@@ -169,7 +170,7 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
         make = lambda i: RolloutActor.remote(f"bench-{i}", env_config, num_envs=NUM_ENVS,  # noqa: E731
                                              horizon=HORIZON, seed=i, policy_hidden=HIDDEN, disc_hidden=HIDDEN)
         actors = [make(0), make(1)]
-        part = max(float(seconds), 0.05) / 5
+        part = max(float(seconds), 0.05) / ROUND_SHARE
         for _ in range(rounds):
             mj_steps, mj_s = replay.run(part)
             net_steps, net_time = networks.run(part)
