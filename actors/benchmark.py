@@ -23,8 +23,8 @@ Everything is measured in one run, side by side, on this machine, for the defaul
   on 2 cores). The parts are measured in ``ROUNDS`` alternating rounds and the two target ratios are
   medians of the per-round ratios (``*_min`` / ``*_max`` beside them): this machine is shared, and a
   burst of load from elsewhere can hit one part of one round;
-- ``actor_physics_ms_per_control_step``: the MuJoCo loop time the actor itself reports
-  (``physics_seconds`` of its batches, including its state copies and fall checks).
+- ``actor_physics_ms_per_control_step``: the physics time the actor itself reports (``physics_seconds``
+  of its batches: the mujoco.batch call over its envs and the fall-contact check).
 """
 from __future__ import annotations
 
@@ -122,7 +122,7 @@ def _actors_run(broadcast_ref, actors: list, seconds: float, steps_per_call: int
 
     Each actor always has its next call queued while the driver collects the current one, so the
     figure is the actors' own rate (what they can feed), not the driver's round trip. With
-    ``physics`` (a list), the MuJoCo loop seconds the actors report are appended to it (decoded
+    ``physics`` (a list), the physics seconds the actors report are appended to it (decoded
     while the actors work on the next call).
     """
     ray.get([a.sample.remote(broadcast_ref) for a in actors])  # warm-up

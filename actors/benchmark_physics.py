@@ -115,8 +115,7 @@ class _RawPhysics:
     def _fallen(self, d: mujoco.MjData) -> bool:
         if d.qpos[2] < self.batch.config.fall_height:
             return True
-        bad = self.batch._bad_pair
-        return bool(d.ncon) and any(bad[a][b] for a, b in d.contact.geom.tolist())
+        return self.batch.floor_contacts.of_data(d)
 
     def run(self, seconds: float) -> tuple[float, float]:
         """(mj_steps, seconds spent inside mj_step) after about ``seconds`` of work."""

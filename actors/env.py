@@ -7,7 +7,7 @@ and the AMP observation (``info["amp_obs"]``) the discriminator scores; it knows
 
 Two layers:
 
-* :class:`HumanoidBatch` -- the engine: N MjData sharing one prepared MjModel, all per-step maths
+* :class:`HumanoidBatch` -- the engine: N simulations of one prepared MjModel, all per-step maths
   vectorised over the N envs (numpy), no auto-reset. Used by VecHumanoidEnv and HumanoidEnv.
 * :class:`HumanoidEnv` -- one env with a Gymnasium-style API (``reset(seed, options)`` and
   ``step(action) -> (obs, reward, terminated, truncated, info)``), without depending on gymnasium.
@@ -28,18 +28,23 @@ Resets: a share ``default_pose_share`` of episodes starts from the default stand
 feet on the floor, AMP history = the current frame repeated); the others from a reference-clip frame at
 a random time (clip by library weight, time uniform on a ``rsi_grid_hz`` grid), lifted so no geom is
 under the floor, with the AMP history taken from the clip at t - k * dt (same lift). The start states
-are precomputed (:class:`StartStates`), so a reset costs a few copies and one ``mj_step1``. The first
+are precomputed (:class:`StartStates`), so a reset costs a few copies and one ``mj_step1``-equivalent. The first
 target is sampled at a uniform distance in ``target_distance`` and direction in ``target_angle``
 (relative to the heading) from the root; a reached target (< ``target_reached_radius``) is counted and
 replaced the same way. ``v*`` of the task reward is the episode's clip speed.
 
-Physics step ordering: the engine runs ``mj_step2`` then ``mj_step1`` per substep (equivalent to
-``mj_step``; the middle substeps go through ``mj_step(nstep)``, the same computations in one call), so
-after a control step the kinematics and contacts in MjData belong to the new state: features and fall
-checks read them without an extra ``mj_kinematics``.
+Physics: the N simulations live in one ``mujoco.batch.Batch`` (persistent: one MjData each, stepped
+in MuJoCo's C loop, not N Python calls). A control step is ``step(nstep=substeps, stage=mjSTAGE_VEL)``:
+the substeps, then the position and velocity stages of the new state (what ``mj_step1`` computes, and
+the next step starts from), so after a control step the kinematics and contacts belong to the new
+state. This is bit-identical to ``mj_step2`` + ``mj_step1`` per substep on one MjData per env (tested).
+``qpos`` / ``qvel`` are views of the batch's state rows; ``xpos`` / ``xmat`` its read-only outputs.
 
 Falls (``terminated``): root height < ``fall_height``, or (``fall_on_contact``) any floor contact of a
 body geom other than the feet, or a non-finite / exploding state (counted in ``info["unstable"]``).
+The contacts are decided from the geom poses with MuJoCo's own plane-sphere and plane-capsule test
+(:class:`FloorContacts`: the same arithmetic, so the same answer as MuJoCo's contact list, tested), or,
+for a model where that test does not cover every pair, from each simulation's contact list.
 Checks start after ``termination_grace_steps`` control steps (default 0: resets are lifted clear of
 the floor, so an early contact is a real fall, e.g. a reset lying down). Time limit: ``truncated``
 (never both: a fall on the last step is reported as terminated).
@@ -53,6 +58,7 @@ import time
 from typing import Any
 
 import mujoco
+import mujoco.batch
 import numpy as np
 
 import motions
@@ -180,6 +186,71 @@ def _fall_geom_mask(model: mujoco.MjModel) -> np.ndarray:
     return mask
 
 
+class FloorContacts:
+    """Which simulations have a contact between the floor (world-body geoms) and a fall geom.
+
+    ``bad_pair[g1][g2]`` is the rule on MuJoCo's contact list (:meth:`of_data`). For a model whose
+    floor geoms that can touch a fall geom are planes, and whose fall geoms that can touch the floor are
+    spheres or capsules (the shipped humanoid), :meth:`of_poses` decides the same from the geom poses
+    alone, vectorised over simulations: MuJoCo's plane-sphere test (a capsule: one sphere per end) with
+    the same operations in the same order, ``dot(pos - plane_pos, normal) > margin + radius`` meaning no
+    contact. ``exact_from_poses`` says whether it applies; without explicit pairs, exclusions, margin
+    override or disabled contacts, MuJoCo's broad phase only drops pairs that test rejects too.
+    """
+
+    def __init__(self, model: mujoco.MjModel, fall_mask: np.ndarray):
+        floor = np.flatnonzero(model.geom_bodyid == 0)
+        table = np.zeros((model.ngeom, model.ngeom), dtype=bool)
+        table[np.ix_(floor, np.flatnonzero(fall_mask))] = True
+        self.bad_pair = (table | table.T).tolist()  # nested lists: faster than numpy for ~4 contacts
+        contype, conaffinity = model.geom_contype, model.geom_conaffinity
+        pairs = [(int(f), int(g)) for f in floor for g in np.flatnonzero(fall_mask)
+                 if (contype[f] & conaffinity[g]) or (contype[g] & conaffinity[f])]
+        plane, sphere, capsule = (int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE,
+                                                   mujoco.mjtGeom.mjGEOM_CAPSULE))
+        types = model.geom_type.tolist()
+        opt = model.opt
+        self.exact_from_poses = bool(
+            model.npair == 0 and model.nexclude == 0
+            and not opt.disableflags & (int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT))
+            and not opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)
+            and all(types[f] == plane and types[g] in (sphere, capsule) for f, g in pairs))
+        # One row per (plane, sphere) test: a sphere gives one, a capsule two (its ends, +/- half-length).
+        rows = [(f, g, s) for f, g in pairs for s in ((0.0,) if types[g] == sphere else (1.0, -1.0))]
+        self._geom = np.array([r[1] for r in rows], dtype=np.int64)
+        self._signed_half = np.array([r[2] for r in rows]) * np.where(
+            [types[r[1]] == capsule for r in rows], model.geom_size[self._geom, 1], 0.0)
+        # MuJoCo's pair margin is the larger geom margin; it compares against margin + radius.
+        plane = np.array([r[0] for r in rows], dtype=np.int64)
+        self._limit = np.maximum(model.geom_margin[plane], model.geom_margin[self._geom]) + model.geom_size[self._geom, 0]
+        # World-body geoms never move: the planes' positions and normals (z axes) are constants.
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        self._plane_pos = data.geom_xpos[plane].copy()                   # (R, 3)
+        self._plane_normal = data.geom_xmat[plane][:, 2::3].copy()       # (R, 3)
+        # A floor whose normal is exactly +z: the dot product reduces, exactly, to the z difference.
+        self._horizontal = bool(np.all(self._plane_normal == (0.0, 0.0, 1.0)))
+
+    def of_data(self, data: mujoco.MjData) -> bool:
+        """From one MjData's contact list."""
+        return bool(data.ncon) and any(self.bad_pair[a][b] for a, b in data.contact.geom.tolist())
+
+    def of_poses(self, geom_xpos: np.ndarray, geom_xmat: np.ndarray) -> np.ndarray:
+        """(N,) bool from geom poses (N, ngeom, 3) and (N, ngeom, 9); only if ``exact_from_poses``."""
+        if self._geom.size == 0:
+            return np.zeros(geom_xpos.shape[0], dtype=bool)
+        g = self._geom
+        if self._horizontal:
+            # MuJoCo's tmp = pos - plane_pos, dot(tmp, (0, 0, 1)) = tmp_z (x * 0 + y * 0 + z is z).
+            end_z = geom_xpos[:, g, 2] + geom_xmat[:, g, 8] * self._signed_half  # sphere centre or capsule end
+            cdist = end_z - self._plane_pos[:, 2]
+        else:
+            tmp = geom_xpos[:, g] + geom_xmat[:, g, 2::3] * self._signed_half[:, None] - self._plane_pos
+            n = self._plane_normal
+            cdist = tmp[..., 0] * n[:, 0] + tmp[..., 1] * n[:, 1] + tmp[..., 2] * n[:, 2]
+        return (~(cdist > self._limit)).any(axis=1)  # not '<=': a NaN distance is a contact in MuJoCo
+
+
 # ---------------------------------------------------------------------------------------------------
 # Precomputed reset states
 # ---------------------------------------------------------------------------------------------------
@@ -191,7 +262,7 @@ class StartStates:
     reference frames are only ever lifted, the default pose is also lowered onto the floor), qvel and
     the AMP frame history (K frames one control step apart, oldest first, the last one the entry's
     own state; the older frames come from the clip at t - k * dt with the same lift, the default pose
-    repeats its frame). Precomputing keeps a reset to a few array copies and one mj_step1.
+    repeats its frame). Precomputing keeps a reset to a few array copies and one forward pass.
     """
 
     def __init__(self, model: mujoco.MjModel, library: motions.MotionLibrary, amp: AmpObservation,
@@ -268,7 +339,7 @@ class StartStates:
 # ---------------------------------------------------------------------------------------------------
 
 class HumanoidBatch:
-    """N humanoid envs on one prepared MjModel (one MjData each); every step advances all of them.
+    """N humanoid envs on one prepared MjModel (``sims``: one mujoco.batch.Batch); every step advances all.
 
     No auto-reset: the caller resets finished envs with :meth:`reset_envs`. State arrays (``obs``,
     ``history``, ...) are preallocated and overwritten in place; copy what must outlive the next call.
@@ -285,8 +356,6 @@ class HumanoidBatch:
         self.model = m = prepare_model(config, model)
         self.substeps = config.substeps
         self.control_dt = config.control_dt
-        # A control step ends at least this far into an episode unless MuJoCo reset the MjData mid-step.
-        self._min_step_time = self.control_dt - 0.5 / config.sim_hz
         self.max_episode_steps = config.max_episode_steps
         self.library = library if library is not None else motions.MotionLibrary(
             list(config.motions), model=m, amp_num_frames=config.amp_num_frames, amp_dt=config.control_dt)
@@ -302,12 +371,7 @@ class HumanoidBatch:
         self.key_ids = self.amp.key_ids
         self.starts = StartStates(m, self.library, self.amp, config.control_dt, config.reset_lift_margin,
                                   config.rsi_grid_hz)
-        self._fall_geom = _fall_geom_mask(m)
-        # bad_pair[g1][g2]: a contact between g1 and g2 is a fall (floor with any non-foot body geom).
-        floor = np.flatnonzero(m.geom_bodyid == 0)
-        table = np.zeros((m.ngeom, m.ngeom), dtype=bool)
-        table[np.ix_(floor, np.flatnonzero(self._fall_geom))] = True
-        self._bad_pair = (table | table.T).tolist()  # nested lists: faster than numpy for ~4 contacts
+        self.floor_contacts = FloorContacts(m, _fall_geom_mask(m))
         self._clip_speed = [float(self.library.target_speed(c)) for c in range(self.library.num_clips)]
         self._cum_weights = np.cumsum(self.library.weights).tolist()
 
@@ -318,15 +382,24 @@ class HumanoidBatch:
         self.action_size = self.actions.size
         self.amp_obs_size = self.amp.size
 
-        self.datas = [mujoco.MjData(m) for _ in range(n)]
-        self._ctrl = np.zeros((n, m.nu))
+        # The N simulations (module docstring). State fields are writable views of their state rows,
+        # derived ones read-only outputs refreshed by every call on a simulation.
+        self.sims = mujoco.batch.Batch(m, n, nthread=1, persistent=True)
+        sims = self.sims
+        self.qpos, self.qvel = sims.bind("qpos"), sims.bind("qvel")
+        self.xpos, self.xmat = sims.bind("xpos"), sims.bind("xmat")
+        self._time, self._warmstart, self._ctrl = sims.bind("time"), sims.bind("qacc_warmstart"), sims.bind("ctrl")
+        self._act = sims.bind("act") if m.na else None
+        self._geom_xpos, self._geom_xmat = sims.bind("geom_xpos"), sims.bind("geom_xmat")
+        # MuJoCo resets a simulation whose state went bad (mj_checkPos/Vel/Acc) and counts a warning.
+        bad = sorted(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                      mujoco.mjtWarning.mjWARN_BADQACC))
+        self._bad_state_warnings = slice(bad[0], bad[-1] + 1) if bad == list(range(bad[0], bad[-1] + 1)) else bad
+        self._bad_state_count = self.bad_state_resets()
+        self._snapshot = mujoco.MjData(m)  # where data(i) copies a simulation to (contact list fallback)
         self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
         # Per-env state, preallocated (rows = envs).
-        self.qpos = np.zeros((n, m.nq))
-        self.qvel = np.zeros((n, m.nv))
-        self.xpos = np.zeros((n, m.nbody, 3))
-        self.xmat = np.zeros((n, m.nbody, 9))
         self.contact_fall = np.zeros(n, dtype=bool)
         self.history = np.zeros((n, self.amp.num_frames, self.frame_size))  # AMP frames, oldest first
         self.obs = np.zeros((n, self.observation_size), dtype=np.float32)
@@ -339,11 +412,7 @@ class HumanoidBatch:
         self.clip_ids = np.zeros(n, dtype=np.int64)
         self.clip_times = np.zeros(n)
         self.from_default_pose = np.zeros(n, dtype=bool)
-        self.physics_seconds = 0.0  # wall time of step()'s physics loop (mj_step2/1 + state copies)
-        # Cached views (MjData arrays and the batch rows never move) of what the physics loop reads and
-        # writes, as (source, destination) pairs: saves attribute lookups and indexing, N times per step.
-        self._io = [(d, (d.qpos, self.qpos[i]), (d.qvel, self.qvel[i]), (d.xpos, self.xpos[i]),
-                     (d.xmat, self.xmat[i]), (self._ctrl[i], d.ctrl)) for i, d in enumerate(self.datas)]
+        self.physics_seconds = 0.0  # wall time of step()'s physics (the batch call and the fall contacts)
 
     # ------------------------------------------------------------------ resets
     def reseed(self, index: int, seed: int | None) -> None:
@@ -359,10 +428,15 @@ class HumanoidBatch:
         generator whatever the options, so the streams stay aligned.
         """
         target_xy = None if not options else options.get("target_xy")
-        for i in np.atleast_1d(np.asarray(indices, dtype=np.int64)).tolist():
+        ids = np.atleast_1d(np.asarray(indices, dtype=np.int64))
+        uniforms = []
+        for i in ids.tolist():
             u = self.rngs[i].random(6)  # clip, time, default?, yaw, target distance, target angle
             start = self._start_from_options(u, options) if options else self._start_from_uniforms(u)
             self._start(i, *start)
+            uniforms.append(u)
+        self._forward(ids)
+        for i, u in zip(ids.tolist(), uniforms):
             self._first_observation(i, u[4], u[5], target_xy)
 
     def _start_from_uniforms(self, u: np.ndarray):
@@ -395,26 +469,49 @@ class HumanoidBatch:
         return start
 
     def _start(self, i: int, qpos, qvel, history, clip_id: int, t: float, default: bool, yaw: float) -> None:
-        """Put env i into a start state (default entry turned by ``yaw``) and gather it."""
-        d = self.datas[i]
+        """Write env i's start state (default entry turned by ``yaw``); :meth:`_forward` then computes it."""
         # What mj_resetData would reset that affects the dynamics (it also clears ~100 kB of other
         # buffers, which costs 5-30 us per reset): clock, state, activations, solver warm start.
-        d.time = 0.0
-        d.qpos[:] = qpos
-        d.qvel[:] = qvel
-        d.qacc_warmstart[:] = 0.0
-        if self.model.na:
-            d.act[:] = 0.0
+        self._time[i] = 0.0
+        self.qpos[i] = qpos
+        self.qvel[i] = qvel
+        self._warmstart[i] = 0.0
+        if self._act is not None:
+            self._act[i] = 0.0
         if default:  # the default entry faces +x; turning it leaves its (heading-free) features unchanged
-            d.qpos[3] = math.cos(0.5 * yaw)
-            d.qpos[6] = math.sin(0.5 * yaw)
-        mujoco.mj_step1(self.model, d)  # kinematics, contacts etc. of the start state (module docstring)
-        self._gather(i)
+            self.qpos[i, 3] = math.cos(0.5 * yaw)
+            self.qpos[i, 6] = math.sin(0.5 * yaw)
         self.history[i] = history
         self.clip_ids[i] = clip_id
         self.clip_times[i] = t
         self.from_default_pose[i] = default
         self.v_star[i] = self._clip_speed[clip_id]
+
+    def _forward(self, ids: np.ndarray | None = None) -> None:
+        """Kinematics, contacts etc. of the current states of simulations ``ids`` (None: all), as
+        ``mj_step1`` computes them (module docstring), and their fall-contact flags."""
+        self.sims.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        rows = slice(None) if ids is None else ids
+        self.contact_fall[rows] = self._fall_contacts(ids)
+
+    def _fall_contacts(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """Fall-contact flags of simulations ``ids`` (None: all) from their current kinematics."""
+        fc = self.floor_contacts
+        if fc.exact_from_poses:
+            if ids is None:
+                return fc.of_poses(self._geom_xpos, self._geom_xmat)
+            return fc.of_poses(self._geom_xpos[ids], self._geom_xmat[ids])
+        rows = range(self.num_envs) if ids is None else ids.tolist()
+        return np.array([fc.of_data(self.data(i)) for i in rows], dtype=bool)
+
+    def bad_state_resets(self) -> np.ndarray:
+        """(N,) how many times MuJoCo has reset each simulation for a bad state (warning counters)."""
+        return self.sims.warning[:, self._bad_state_warnings, 1].sum(axis=1)
+
+    def data(self, i: int) -> mujoco.MjData:
+        """A copy of env i's whole MjData (state, kinematics, contacts of the last call), in one MjData
+        that the next call to ``data`` overwrites; writing to it does not change the env."""
+        return self.sims.get_data(int(i), self._snapshot)
 
     def _first_observation(self, i: int, u_distance: float, u_angle: float, target_xy) -> None:
         """Per-env rest of a reset: first target, counters, observations (row-wise, in plain floats where
@@ -453,35 +550,21 @@ class HumanoidBatch:
             self.actions.targets(actions, out=self._ctrl)
         else:
             self._ctrl[:, self.actions.actuator_ids] = self.actions.targets(actions)
-        m, substeps, clock, copyto = self.model, self.substeps, time.perf_counter, np.copyto
-        step1, step2, step_n = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_step
-        bad_pair, fall_contact, restarted = self._bad_pair, [False] * self.num_envs, [False] * self.num_envs
-        min_time = self._min_step_time
+        clock = time.perf_counter
         t0 = clock()
-        for i, (d, qpos_io, qvel_io, xpos_io, xmat_io, ctrl_io) in enumerate(self._io):
-            copyto(ctrl_io[1], ctrl_io[0])
-            # substeps x (mj_step2, mj_step1) in three calls: the middle substeps as mj_step's own loop
-            # (the same computations; bit-identical, tested).
-            step2(m, d)
-            if substeps > 1:
-                step_n(m, d, substeps - 1)
-            step1(m, d)
-            copyto(qpos_io[1], qpos_io[0])  # gather while the env's data is still in cache
-            copyto(qvel_io[1], qvel_io[0])
-            copyto(xpos_io[1], xpos_io[0])
-            copyto(xmat_io[1], xmat_io[0])
-            if d.time < min_time:  # MuJoCo reset this MjData (bad state) during the step: its clock restarted
-                restarted[i] = True
-            fall_contact[i] = bool(d.ncon) and any(bad_pair[a][b] for a, b in d.contact.geom.tolist())
+        self.sims.step(nstep=self.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.contact_fall[:] = self._fall_contacts()
         self.physics_seconds += clock() - t0
         qpos, qvel, xpos, xmat = self.qpos, self.qvel, self.xpos, self.xmat
         self.episode_steps += 1
         cfg = self.config
 
-        self.contact_fall[:] = fall_contact
-        # Unstable: MuJoCo silently reset the MjData (mj_checkPos/Vel/Acc found a bad state), or a
-        # velocity exploded / went NaN. Bounded velocities keep positions bounded over an episode.
-        unstable = np.array(restarted)
+        # Unstable: MuJoCo silently reset the simulation during the step (mj_checkPos/Vel/Acc found a
+        # bad state and counted a warning), or a velocity exploded / went NaN. Bounded velocities keep
+        # positions bounded over an episode.
+        resets = self.bad_state_resets()
+        unstable = resets != self._bad_state_count
+        self._bad_state_count = resets
         if not (qvel.max() <= MAX_ABS_QVEL and qvel.min() >= -MAX_ABS_QVEL):  # fast path; NaN fails it too
             unstable |= ~(np.abs(qvel).max(axis=1) <= MAX_ABS_QVEL)
         fell = qpos[:, 2] < cfg.fall_height
@@ -521,15 +604,6 @@ class HumanoidBatch:
         """AMP observations (N, amp_obs_size) float32 of the current histories (a new array)."""
         return self.history.reshape(self.num_envs, self.amp_obs_size).astype(np.float32)
 
-    def _gather(self, i: int) -> None:
-        """Copy env i's state, kinematics and fall-contact flag into the batch arrays (used by resets)."""
-        d = self.datas[i]
-        self.qpos[i] = d.qpos
-        self.qvel[i] = d.qvel
-        self.xpos[i] = d.xpos
-        self.xmat[i] = d.xmat
-        self.contact_fall[i] = bool(d.ncon) and any(self._bad_pair[a][b] for a, b in d.contact.geom.tolist())
-
 
 # ---------------------------------------------------------------------------------------------------
 # Single env, Gymnasium conventions
@@ -562,7 +636,8 @@ class HumanoidEnv:
 
     @property
     def data(self) -> mujoco.MjData:
-        return self._batch.datas[0]
+        """A copy of the env's MjData (state, kinematics, contacts); see HumanoidBatch.data."""
+        return self._batch.data(0)
 
     @property
     def library(self) -> motions.MotionLibrary:

@@ -4,7 +4,7 @@ Where this sits in the data flow: motions -> env (HumanoidBatch, the vectorised 
 **VecHumanoidEnv** -> rollout actor (runs the policy on ``obs``, the discriminator on
 ``info["amp_obs"]``, bootstraps truncated episodes from ``info["final_obs"]``) -> learner / balancer.
 
-All envs share one prepared MjModel (each has its own MjData and np.random.Generator, spawned from
+All envs share one prepared MjModel (each has its own simulation and np.random.Generator, spawned from
 ``seed``). Every step advances all envs; envs whose episode ended (terminated or truncated) are reset
 at once, so the returned ``obs`` row is already the first observation of the next episode.
 
@@ -119,21 +119,18 @@ class VecHumanoidEnv:
         }
         return b.obs.copy(), reward.astype(np.float32), terminated, truncated, info
 
-    # Per-env arrays of the engine that, with each MjData's integration state and each env's RNG,
+    # Per-env arrays of the engine that, with each simulation's integration state and each env's RNG,
     # make up the whole state of the vector env (what a checkpoint must hold for an exact resume).
-    _BATCH_ARRAYS = ("qpos", "qvel", "xpos", "xmat", "contact_fall", "history", "obs", "amp_obs", "targets",
-                     "v_star", "prev_root_xy", "episode_steps", "episode_return", "targets_reached", "clip_ids",
-                     "clip_times", "from_default_pose", "_ctrl")
+    # (qpos, qvel and controls are part of the MuJoCo state; kinematics and contacts are recomputed.)
+    _BATCH_ARRAYS = ("history", "obs", "targets", "v_star", "prev_root_xy", "episode_steps", "episode_return",
+                     "targets_reached", "clip_ids", "clip_times", "from_default_pose")
     _MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this env is (numpy arrays and plain values)."""
-        b, m = self.batch, self.batch.model
-        size = mujoco.mj_stateSize(m, self._MJ_STATE)
-        physics = np.empty((self.num_envs, size))
-        for i, d in enumerate(b.datas):
-            mujoco.mj_getState(m, d, physics[i], self._MJ_STATE)
-        return {"physics": physics, "rngs": [r.bit_generator.state for r in b.rngs],
+        b = self.batch
+        return {"physics": b.sims.state.copy(),  # rows of mj_getState(mjSTATE_INTEGRATION)
+                "rngs": [r.bit_generator.state for r in b.rngs],
                 "arrays": {k: getattr(b, k).copy() for k in self._BATCH_ARRAYS},
                 "totals": dict(self._totals), "needs_reset": self._needs_reset}
 
@@ -154,9 +151,9 @@ class VecHumanoidEnv:
             getattr(b, k)[...] = arrays[k]
         for r, rs in zip(b.rngs, state["rngs"]):
             r.bit_generator.state = rs
-        for i, d in enumerate(b.datas):
-            mujoco.mj_setState(m, d, physics[i], self._MJ_STATE)
-            mujoco.mj_step1(m, d)  # the engine keeps kinematics/contacts of the current state (env.py)
+        b.sims.state[:] = physics
+        b._forward()  # the engine keeps kinematics/contacts of the current state (env.py)
+        b._bad_state_count = b.bad_state_resets()
         totals = self._zero_totals()  # a state saved before a total existed starts it at 0
         totals.update({k: type(totals[k])(v) for k, v in state["totals"].items() if k in totals})
         self._totals = totals

@@ -31,7 +31,8 @@ def test_batched_env_features_equal_single_state_features():
     rng = np.random.default_rng(1)
     for _ in range(8):
         _, terminated, truncated, _, _ = batch.step(rng.uniform(-1, 1, size=(batch.num_envs, batch.action_size)))
-        for i, d in enumerate(batch.datas):
+        for i in range(batch.num_envs):
+            d = batch.data(i)
             frame = amp.frame_features(d)
             np.testing.assert_array_equal(batch.history[i, -1], frame)
             np.testing.assert_array_equal(batch.obs[i, :batch.frame_size], frame.astype(batch.obs.dtype))

@@ -92,18 +92,21 @@ def test_action_map_does_not_assume_actuator_order():
 
 @pytest.mark.parametrize("substeps", [1, 4])
 def test_control_step_equals_plain_mj_step_per_substep(substeps):
-    """The engine's physics loop (mj_step2, mj_step(nstep), mj_step1) is bit-identical to one mj_step per
-    substep with the PD targets as controls."""
+    """The engine's batched physics (mujoco.batch, substeps then the velocity stage) is bit-identical to
+    one mj_step per substep on an MjData of its own with the PD targets as controls; its state rows are
+    mj_getState(mjSTATE_INTEGRATION) and its contact flags those of MuJoCo's contact list."""
     import mujoco
 
     config = EnvConfig(sim_hz=30 * substeps, control_hz=30)
     venv = VecHumanoidEnv(config, 3, seed=1)
     venv.reset()
     b = venv.batch
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    row = np.empty(mujoco.mj_stateSize(b.model, spec))
     shadows = []
-    for d in b.datas:
+    for i in range(b.num_envs):
         shadow = mujoco.MjData(b.model)
-        mujoco.mj_copyData(shadow, b.model, d)
+        mujoco.mj_copyData(shadow, b.model, b.data(i))
         shadows.append(shadow)
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -114,10 +117,14 @@ def test_control_step_equals_plain_mj_step_per_substep(substeps):
             shadow.ctrl[b.actions.actuator_ids] = targets[i]
             for _ in range(substeps):
                 mujoco.mj_step(b.model, shadow)
-            mujoco.mj_kinematics(b.model, shadow)
+            mujoco.mj_forward(b.model, shadow)  # kinematics and contacts of the new state
             np.testing.assert_array_equal(b.qpos[i], shadow.qpos)
             np.testing.assert_array_equal(b.qvel[i], shadow.qvel)
             np.testing.assert_array_equal(b.xpos[i], shadow.xpos)
+            np.testing.assert_array_equal(b.xmat[i], shadow.xmat)
+            mujoco.mj_getState(b.model, shadow, row, spec)
+            np.testing.assert_array_equal(b.sims.state[i], row)
+            assert b.contact_fall[i] == b.floor_contacts.of_data(shadow)
 
 
 @pytest.mark.parametrize("config", [EnvConfig(), EnvConfig(fall_height=0.0, fall_on_contact=False)],
@@ -137,7 +144,7 @@ def test_random_actions_stay_finite_and_bounded(config):
     assert stats["unstable"] == 0
     assert max_qvel < 100.0, max_qvel  # ~30 rad/s in practice
     assert max_pos < 20.0, max_pos
-    assert sum(int(d.warning.number.sum()) for d in venv.batch.datas) == 0  # no MuJoCo warnings/resets
+    assert int(venv.batch.sims.warning.sum()) == 0  # no MuJoCo warnings/resets
     if config.fall_on_contact:
         assert stats["falls"] > 0 and stats["truncations"] == 0
     else:

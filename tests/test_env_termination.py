@@ -132,8 +132,8 @@ def test_numerical_blow_ups_are_reported_unstable(tmp_path, monkeypatch):
     venv.reset()
     hold = np.zeros((3, venv.action_size))
     venv.step(hold)
-    venv.batch.datas[0].qvel[0] = np.nan    # MuJoCo resets such an MjData silently: caught by its clock
-    venv.batch.datas[1].qvel[10] = 1e6      # an exploding joint velocity
+    venv.batch.qvel[0, 0] = np.nan    # MuJoCo resets such a simulation silently: caught by its clock
+    venv.batch.qvel[1, 10] = 1e6      # an exploding joint velocity
     obs, r, term, trunc, info = venv.step(hold)
     np.testing.assert_array_equal(info["unstable"], [True, True, False])
     np.testing.assert_array_equal(term[:2], True)
