@@ -41,7 +41,7 @@ from actors.env_config import EnvConfig
 from actors.messages import encode_broadcast, make_codec
 from actors.networks import ActorCritic, Discriminator, gaussian_log_prob
 from actors.normalizer import RunningNormalizer
-from actors.rollout import RolloutActor, RolloutWorker
+from actors.rollout import RolloutActor, RolloutWorker, ray_system_config
 
 # The default preset's actor (learner.config.preset_config("default"); tests/test_actor_benchmark.py
 # checks they agree): envs per actor, horizon, network sizes and the policy's fixed log-std.
@@ -162,7 +162,7 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
     if started:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False)
+                 configure_logging=False, _system_config=ray_system_config())
     rounds_out: list[dict[str, float]] = []
     physics_in_actor: list[float] = []
     try:

@@ -400,7 +400,7 @@ class HumanoidBatch:
         self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
         # Per-env state, preallocated (rows = envs).
-        self.contact_fall = np.zeros(n, dtype=bool)
+        self.contact_fall = np.zeros(n, dtype=bool)  # fall contacts found by the last step
         self.history = np.zeros((n, self.amp.num_frames, self.frame_size))  # AMP frames, oldest first
         self.obs = np.zeros((n, self.observation_size), dtype=np.float32)
         self.targets = np.zeros((n, 2))
@@ -489,20 +489,15 @@ class HumanoidBatch:
 
     def _forward(self, ids: np.ndarray | None = None) -> None:
         """Kinematics, contacts etc. of the current states of simulations ``ids`` (None: all), as
-        ``mj_step1`` computes them (module docstring), and their fall-contact flags."""
+        ``mj_step1`` computes them (module docstring). (``contact_fall`` is only read after a step.)"""
         self.sims.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
-        rows = slice(None) if ids is None else ids
-        self.contact_fall[rows] = self._fall_contacts(ids)
 
-    def _fall_contacts(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """Fall-contact flags of simulations ``ids`` (None: all) from their current kinematics."""
+    def _fall_contacts(self) -> np.ndarray:
+        """(N,) fall-contact flags from the current kinematics (module docstring)."""
         fc = self.floor_contacts
         if fc.exact_from_poses:
-            if ids is None:
-                return fc.of_poses(self._geom_xpos, self._geom_xmat)
-            return fc.of_poses(self._geom_xpos[ids], self._geom_xmat[ids])
-        rows = range(self.num_envs) if ids is None else ids.tolist()
-        return np.array([fc.of_data(self.data(i)) for i in rows], dtype=bool)
+            return fc.of_poses(self._geom_xpos, self._geom_xmat)
+        return np.array([fc.of_data(self.data(i)) for i in range(self.num_envs)], dtype=bool)
 
     def bad_state_resets(self) -> np.ndarray:
         """(N,) how many times MuJoCo has reset each simulation for a bad state (warning counters)."""

@@ -31,6 +31,16 @@ from .normalizer import RunningNormalizer
 from .vec_env import VecHumanoidEnv
 
 
+# Ray settings for this data flow, for whoever starts Ray (the learner's local mode, the benchmark, the
+# tests; deploy/cluster.yaml passes the same to ``ray start --head``). A trajectory batch (1.2 MB at
+# the default preset) goes back to the caller inside the reply instead of through the object store:
+# the raylet's CPU share fell from 3.2 to 1.4 % and 2 actors sampled 1.8 % more (5 alternating pairs
+# of ``phased-amp bench actors``, scaling_2_actors median 1.816 -> 1.849). Larger objects still use
+# the object store.
+def ray_system_config() -> dict[str, Any]:
+    """A fresh dict each call: ``ray.init(_system_config=...)`` adds its own keys to the one it is given."""
+    return {"max_direct_call_object_size": 8 * 1024 * 1024}
+
 #: The batch's ``episodes`` figures and the VecHumanoidEnv totals they are differences of.
 _EPISODE_TOTALS = {"episodes": "episodes", "length_sum": "episode_steps", "falls": "falls",
                    "targets_reached": "episode_targets_reached", "return_sum": "episode_return",

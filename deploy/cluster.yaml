@@ -36,7 +36,8 @@ setup_commands:
 
 head_start_ray_commands:
   - ray stop
-  - ray start --head --port=6379 --metrics-export-port=8080 --autoscaling-config=~/ray_bootstrap_config.yaml
+  # --system-config: actors.rollout.ray_system_config() (trajectory batches returned inline, not via the object store)
+  - ray start --head --port=6379 --metrics-export-port=8080 --autoscaling-config=~/ray_bootstrap_config.yaml --system-config='{"max_direct_call_object_size":8388608}'
 
 worker_start_ray_commands:
   - ray stop

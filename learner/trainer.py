@@ -33,7 +33,7 @@ import motions
 from actors.messages import encode_broadcast, make_codec, report_of_batch
 from actors.networks import ActorCritic, Discriminator
 from actors.normalizer import RunningNormalizer
-from actors.rollout import RolloutActor
+from actors.rollout import RolloutActor, ray_system_config
 from balancer.messages import decode_weights, encode_report
 from balancer.service import start_balancer
 from learner.amp import AMPDiscriminatorTrainer
@@ -74,7 +74,7 @@ class Trainer:
                 # address="local": always a fresh single-node Ray of our own, even where a `ray start`
                 # cluster runs on this machine (joining one is what --address is for).
                 ray.init(address="local", num_cpus=max(2, rc.actors), include_dashboard=False, log_to_driver=True,
-                         configure_logging=False)
+                         configure_logging=False, _system_config=ray_system_config())
             self._owns_ray = True
         else:
             self._owns_ray = False

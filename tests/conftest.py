@@ -11,8 +11,10 @@ def ray_local():
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if not ray.is_initialized():
+        from actors.rollout import ray_system_config  # the settings training runs under
+
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False, namespace="phased-amp-tests")
+                 configure_logging=False, namespace="phased-amp-tests", _system_config=ray_system_config())
     yield ray
     ray.shutdown()
 

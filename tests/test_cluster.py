@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+from actors.rollout import ray_system_config
+
 BIN = Path(sys.executable).parent
 
 
@@ -16,7 +18,8 @@ def test_train_joins_a_running_cluster(tmp_path, free_port):
     head = subprocess.Popen(
         [str(BIN / "ray"), "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=2",
          "--include-dashboard=false", f"--dashboard-agent-listen-port={agent_port}", "--disable-usage-stats",
-         "--block"], stdout=open(tmp_path / "head.log", "wb"), stderr=subprocess.STDOUT, env=env)
+         f"--system-config={json.dumps(ray_system_config())}", "--block"],
+        stdout=open(tmp_path / "head.log", "wb"), stderr=subprocess.STDOUT, env=env)
     try:
         out = tmp_path / "run"
         deadline = time.monotonic() + 60
@@ -36,3 +39,12 @@ def test_train_joins_a_running_cluster(tmp_path, free_port):
     finally:
         head.terminate()
         head.wait(timeout=60)
+
+
+def test_cluster_launch_file_starts_ray_with_the_projects_settings():
+    """deploy/cluster.yaml's head (what `ray up` starts) gets actors.rollout.ray_system_config()."""
+    text = (Path(__file__).resolve().parents[1] / "deploy" / "cluster.yaml").read_text()
+    heads = [line for line in text.splitlines() if "ray start --head" in line]
+    assert len(heads) == 1
+    value = heads[0].split("--system-config=", 1)[1].strip().strip("'")
+    assert json.loads(value) == ray_system_config()
