@@ -28,7 +28,7 @@ Resets: a share ``default_pose_share`` of episodes starts from the default stand
 feet on the floor, AMP history = the current frame repeated); the others from a reference-clip frame at
 a random time (clip by library weight, time uniform on a ``rsi_grid_hz`` grid), lifted so no geom is
 under the floor, with the AMP history taken from the clip at t - k * dt (same lift). The start states
-are precomputed (:class:`StartStates`), so a reset costs a few copies and one ``mj_step1``-equivalent. The first
+are precomputed (:class:`StartStates`), so a reset costs a few copies and one forward pass. The first
 target is sampled at a uniform distance in ``target_distance`` and direction in ``target_angle``
 (relative to the heading) from the root; a reached target (< ``target_reached_radius``) is counted and
 replaced the same way. ``v*`` of the task reward is the episode's clip speed.
@@ -209,10 +209,9 @@ class FloorContacts:
         plane, sphere, capsule = (int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE,
                                                    mujoco.mjtGeom.mjGEOM_CAPSULE))
         types = model.geom_type.tolist()
-        opt = model.opt
+        opt, off = model.opt, int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
         self.exact_from_poses = bool(
-            model.npair == 0 and model.nexclude == 0
-            and not opt.disableflags & (int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT))
+            model.npair == 0 and model.nexclude == 0 and not opt.disableflags & off
             and not opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)
             and all(types[f] == plane and types[g] in (sphere, capsule) for f, g in pairs))
         # One row per (plane, sphere) test: a sphere gives one, a capsule two (its ends, +/- half-length).
@@ -221,13 +220,14 @@ class FloorContacts:
         self._signed_half = np.array([r[2] for r in rows]) * np.where(
             [types[r[1]] == capsule for r in rows], model.geom_size[self._geom, 1], 0.0)
         # MuJoCo's pair margin is the larger geom margin; it compares against margin + radius.
-        plane = np.array([r[0] for r in rows], dtype=np.int64)
-        self._limit = np.maximum(model.geom_margin[plane], model.geom_margin[self._geom]) + model.geom_size[self._geom, 0]
+        planes = np.array([r[0] for r in rows], dtype=np.int64)
+        margin = np.maximum(model.geom_margin[planes], model.geom_margin[self._geom])
+        self._limit = margin + model.geom_size[self._geom, 0]
         # World-body geoms never move: the planes' positions and normals (z axes) are constants.
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
-        self._plane_pos = data.geom_xpos[plane].copy()                   # (R, 3)
-        self._plane_normal = data.geom_xmat[plane][:, 2::3].copy()       # (R, 3)
+        self._plane_pos = data.geom_xpos[planes].copy()                  # (R, 3)
+        self._plane_normal = data.geom_xmat[planes][:, 2::3].copy()      # (R, 3)
         # A floor whose normal is exactly +z: the dot product reduces, exactly, to the z difference.
         self._horizontal = bool(np.all(self._plane_normal == (0.0, 0.0, 1.0)))
 
@@ -498,6 +498,16 @@ class HumanoidBatch:
         if fc.exact_from_poses:
             return fc.of_poses(self._geom_xpos, self._geom_xmat)
         return np.array([fc.of_data(self.data(i)) for i in range(self.num_envs)], dtype=bool)
+
+    def physics_state(self) -> np.ndarray:
+        """(N, mj_stateSize(mjSTATE_INTEGRATION)) a copy of the simulations' states (checkpoints)."""
+        return self.sims.state.copy()
+
+    def set_physics_state(self, rows: np.ndarray) -> None:
+        """Inverse of :meth:`physics_state` (shape checked by the caller): states, then their kinematics."""
+        self.sims.state[:] = rows
+        self._forward()
+        self._bad_state_count = self.bad_state_resets()
 
     def bad_state_resets(self) -> np.ndarray:
         """(N,) how many times MuJoCo has reset each simulation for a bad state (warning counters)."""

@@ -129,7 +129,7 @@ class VecHumanoidEnv:
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this env is (numpy arrays and plain values)."""
         b = self.batch
-        return {"physics": b.sims.state.copy(),  # rows of mj_getState(mjSTATE_INTEGRATION)
+        return {"physics": b.physics_state(),  # rows of mj_getState(mjSTATE_INTEGRATION)
                 "rngs": [r.bit_generator.state for r in b.rngs],
                 "arrays": {k: getattr(b, k).copy() for k in self._BATCH_ARRAYS},
                 "totals": dict(self._totals), "needs_reset": self._needs_reset}
@@ -151,9 +151,7 @@ class VecHumanoidEnv:
             getattr(b, k)[...] = arrays[k]
         for r, rs in zip(b.rngs, state["rngs"]):
             r.bit_generator.state = rs
-        b.sims.state[:] = physics
-        b._forward()  # the engine keeps kinematics/contacts of the current state (env.py)
-        b._bad_state_count = b.bad_state_resets()
+        b.set_physics_state(physics)
         totals = self._zero_totals()  # a state saved before a total existed starts it at 0
         totals.update({k: type(totals[k])(v) for k, v in state["totals"].items() if k in totals})
         self._totals = totals
