@@ -217,8 +217,7 @@ class FloorContacts:
         # One row per (plane, sphere) test: a sphere gives one, a capsule two (its ends, +/- half-length).
         rows = [(f, g, s) for f, g in pairs for s in ((0.0,) if types[g] == sphere else (1.0, -1.0))]
         self._geom = np.array([r[1] for r in rows], dtype=np.int64)
-        self._signed_half = np.array([r[2] for r in rows]) * np.where(
-            [types[r[1]] == capsule for r in rows], model.geom_size[self._geom, 1], 0.0)
+        self._signed_half = np.array([r[2] for r in rows]) * model.geom_size[self._geom, 1]  # 0 for spheres
         # MuJoCo's pair margin is the larger geom margin; it compares against margin + radius.
         planes = np.array([r[0] for r in rows], dtype=np.int64)
         margin = np.maximum(model.geom_margin[planes], model.geom_margin[self._geom])
