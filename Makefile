@@ -38,7 +38,7 @@ test: $(STAMP) prometheus
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: $(STAMP)
-	$(BIN)/phased-amp bench all --json bench.json
+	$(BIN)/python -m benchmarks all --json bench.json
 
 clean:
 	rm -rf $(VENV) runs bench.json .pytest_cache

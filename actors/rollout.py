@@ -22,12 +22,11 @@ import numpy as np
 import ray
 import torch
 
-from balancer.messages import encode_report
+from nets.networks import ActorCritic, Discriminator, gaussian_log_prob, load_arrays, style_reward
+from nets.normalizer import RunningNormalizer
+from protocol.messages import encode_report, make_codec, report_of_batch, unpack_normalizer
 
 from .env_config import EnvConfig
-from .messages import make_codec, report_of_batch, unpack_normalizer
-from .networks import ActorCritic, Discriminator, gaussian_log_prob, load_arrays, style_reward
-from .normalizer import RunningNormalizer
 from .vec_env import VecHumanoidEnv
 
 

@@ -12,8 +12,9 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
+
+from protocol.records import Weights
 
 from .config import BalancerConfig, BalancerError
 
@@ -36,21 +37,6 @@ _STATE_TYPES: dict[str, type] = {
     "published_phase": str,
     "published_step": int,
 }
-
-
-@dataclass(frozen=True)
-class Weights:
-    """Weights published by the balancer.
-
-    ``version`` 0 means nothing has been published yet (0.5/0.5 placeholder).
-    ``step`` is the learner step the weights were published at.
-    """
-
-    task: float
-    style: float
-    version: int
-    phase: str
-    step: int
 
 
 def _real(name: str, value: Any) -> float:

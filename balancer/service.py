@@ -54,11 +54,12 @@ from typing import Any
 import msgpack
 import ray
 
+from protocol.messages import REWARD_REPORT_SCHEMA, decode_report, encode_weights
+from protocol.wire import WireError
+
 from .config import BalancerConfig, BalancerError
 from .core import RewardBalancer
-from .messages import REWARD_REPORT_SCHEMA, decode_report, encode_weights
 from .metrics import REJECT_REASONS, BalancerMetrics
-from .wire import WireError
 
 logger = logging.getLogger(__name__)
 

@@ -3,12 +3,12 @@
 Role in the data flow
 ---------------------
 Actors compute the style reward with a *snapshot* of the discriminator
-(:func:`actors.networks.style_reward`) -> the learner combines
+(:func:`nets.networks.style_reward`) -> the learner combines
 ``r_total = w_task * r_task + w_style * r_style`` with the balancer's weights
 -> GAE -> PPO update (``learner/ppo.py``) and **this module's discriminator
 update** on the rollout's agent AMP observations vs. demonstration AMP
 observations from the motion clips (both normalised with the learner's AMP
-:class:`actors.normalizer.RunningNormalizer`) -> the new discriminator weights
+:class:`nets.normalizer.RunningNormalizer`) -> the new discriminator weights
 are broadcast (:meth:`AMPDiscriminatorTrainer.snapshot`).
 
 Losses (``d = D(x)`` logits; demo = reference motion, agent = policy)
@@ -41,7 +41,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from actors.networks import STYLE_REWARD_FORMS, Discriminator, state_to_arrays, style_reward
+from nets.networks import STYLE_REWARD_FORMS, Discriminator, state_to_arrays, style_reward
 from learner.replay import ReplayBuffer
 from learner.storage import minibatch_indices
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from actors.networks import ActorCritic
+from nets.networks import ActorCritic
 from learner.storage import RolloutBatch, RolloutStorage
 
 __all__ = [

@@ -3,7 +3,7 @@
 Role in the data flow
 ---------------------
 Rollout actors return, per step, ``obs`` (normalised with the broadcast stats),
-``actions``, ``log_probs`` and ``values`` from :meth:`actors.networks.ActorCritic.act`,
+``actions``, ``log_probs`` and ``values`` from :meth:`nets.networks.ActorCritic.act`,
 the task reward, the style reward (discriminator snapshot) and the
 ``terminated`` / ``truncated`` flags, plus ``V(final obs)`` for truncated steps
 and ``V(obs after the last step)``.  The learner fills :class:`RolloutStorage`

@@ -6,7 +6,7 @@ amp_obs.py (the one AMP feature definition), library.py (MotionLibrary), benchma
 This package imports no other package of the project.
 """
 from .amp_obs import KEY_BODIES, AmpObservation, compute_amp_features
-from .clip import CLIP_NAMES, MotionClip, load_clip
+from .clip import CLIP_NAMES, MotionClip, load_clip, summarise_clips
 from .errors import MotionError
 from .library import MotionLibrary
 from .model import MODEL_PATH, load_model, lowest_geom_height
@@ -21,6 +21,7 @@ __all__ = [
     "AmpObservation",
     "compute_amp_features",
     "load_clip",
+    "summarise_clips",
     "load_model",
     "lowest_geom_height",
 ]

@@ -321,3 +321,13 @@ def _body_hinges(model: mujoco.MjModel, body: str) -> list[tuple[int, np.ndarray
     start, count = model.body_jntadr[bid], model.body_jntnum[bid]
     return [(j, np.round(model.jnt_axis[j], 12)) for j in range(start, start + count)]
 
+
+def summarise_clips() -> list[dict]:
+    """One dict per shipped clip: name, fps, frames, duration (s), speed (m/s), loop."""
+    model = load_model()
+    out = []
+    for name in CLIP_NAMES:
+        clip = load_clip(name, model)
+        out.append({"name": clip.name, "fps": clip.fps, "frames": clip.num_frames,
+                    "duration": clip.duration, "speed": clip.speed, "loop": clip.loop})
+    return out

@@ -4,11 +4,11 @@ is not asserted (the machine running the suite is shared)."""
 import numpy as np
 import pytest
 
-from actors import benchmark
-from actors.benchmark_physics import PhysicsReplay
+from benchmarks import actors as benchmark
+from benchmarks.physics import PhysicsReplay
 from actors.env import prepare_model
 from actors.env_config import EnvConfig
-from learner.config import preset_config
+from learner.app.config import preset_config
 
 
 def test_benchmark_measures_the_default_presets_actor():

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from actors.networks import Discriminator, style_reward
+from nets.networks import Discriminator, style_reward
 from learner.amp import (AMPConfig, AMPDiscriminatorTrainer, bce_loss, discriminator_accuracy,
                          gradient_penalty, logit_regularization, lsgan_loss, weight_decay_loss)
 from learner.replay import ReplayBuffer

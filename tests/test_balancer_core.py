@@ -360,14 +360,15 @@ def test_weights_is_frozen_dataclass():
 
 
 # ----------------------------------------------------------------- layering
-def test_core_imports_only_stdlib_and_config():
-    src = pathlib.Path(__file__).parents[1] / "balancer" / "core.py"
+@pytest.mark.parametrize("src", ["balancer/core.py", "protocol/records.py"])
+def test_core_imports_only_stdlib_config_and_records(src):
+    src = pathlib.Path(__file__).parents[1] / src
     allowed = {"__future__", "math", "numbers", "collections.abc", "dataclasses", "typing"}
     for node in ast.walk(ast.parse(src.read_text())):
         if isinstance(node, ast.Import):
             assert {a.name for a in node.names} <= allowed
         elif isinstance(node, ast.ImportFrom):
-            assert node.module in allowed or (node.level == 1 and node.module == "config")
+            assert node.module in allowed | {"protocol.records"} or (node.level == 1 and node.module == "config")
 
 
 def test_package_import_does_not_import_ray():

@@ -10,7 +10,7 @@ import ray
 from conftest import prometheus_query
 
 from balancer import BalancerConfig, BalancerError, Weights
-from balancer.messages import RewardReport, decode_weights, encode_report, encode_weights
+from protocol.messages import RewardReport, decode_weights, encode_report, encode_weights
 from balancer.service import BalancerService, get_balancer, start_balancer
 
 approx = pytest.approx
@@ -44,7 +44,7 @@ def _reporter_class():
             self.seq = 0
 
         def _send(self, seq, task, style):
-            from balancer.messages import RewardReport, encode_report
+            from protocol.messages import RewardReport, encode_report
 
             msg = encode_report(RewardReport(self.actor_id, seq, task, style, 512, 0))
             return ray.get(self.balancer.report.remote(msg))

@@ -2,7 +2,7 @@
 asserted here: the machine running the suite is shared)."""
 import pytest
 
-from actors.benchmark_physics import run_benchmark
+from benchmarks.physics import run_benchmark
 
 
 def test_benchmark_figures_are_consistent():

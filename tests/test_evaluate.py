@@ -1,4 +1,4 @@
-"""Pose error (learner/pose_error.py) and evaluation of policies and run folders (learner/evaluate.py)."""
+"""Pose error (motions/pose_error.py) and evaluation of policies and run folders (learner/app/evaluate.py)."""
 import json
 import math
 
@@ -9,13 +9,13 @@ import torch
 
 from actors.env import HumanoidEnv
 from actors.env_config import EnvConfig
-from actors.networks import ActorCritic, Discriminator, style_reward
-from actors.normalizer import RunningNormalizer
+from nets.networks import ActorCritic, Discriminator, style_reward
+from nets.normalizer import RunningNormalizer
 from learner.amp import AMPDiscriminatorTrainer
-from learner.checkpoint import CheckpointError, save_checkpoint, to_torch_tree
-from learner.config import NetworkConfig, preset_config
-from learner.evaluate import evaluate_policy, evaluate_run, load_run, untrained_policy
-from learner.pose_error import PoseErrorMetric, quat_angle
+from learner.app.checkpoint import CheckpointError, save_checkpoint, to_torch_tree
+from learner.app.config import NetworkConfig, preset_config
+from learner.app.evaluate import evaluate_policy, evaluate_run, load_run, untrained_policy
+from motions.pose_error import PoseErrorMetric, quat_angle
 from learner.ppo import PPO
 from motions import load_clip, load_model
 from motions.rotations import quat_from_axis_angle, quat_mul, yaw_quat

@@ -1,31 +1,39 @@
-"""The package layers of the design: motions and balancer at the bottom, actors above them, learner on
-top. Checked on the source (every import statement), so a violation fails here, not in review."""
+"""The package layers of the design, checked on the source (every import statement), so a violation fails
+here, not in review: protocol, nets and motions at the bottom; balancer and actors above them (neither
+imports the other); learner on top, its algorithm modules apart from its application (learner.app)."""
 import ast
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OURS = {"motions", "balancer", "actors", "learner"}
+OURS = {"protocol", "nets", "motions", "balancer", "actors", "learner"}
 ALLOWED = {
+    "protocol": set(),
+    "nets": set(),
     "motions": set(),
-    "balancer": set(),
-    "actors": {"motions", "balancer"},
-    "learner": {"motions", "balancer", "actors"},
+    "balancer": {"protocol"},
+    "actors": {"protocol", "nets", "motions"},
+    "learner": {"protocol", "nets", "motions", "balancer", "actors"},
 }
 
 
-def _imports(path: Path) -> set[str]:
+def _imports(path: Path, depth: int = 1) -> set[str]:
+    """Top-level names (``depth`` = 1) or dotted prefixes of ``depth`` parts imported by ``path``."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
-            found |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level in (0, 2):
-            # level 0: absolute; level 2 (`from ..x import`) leaves our flat packages for top-level x.
-            found.add(node.module.split(".")[0])
-        elif isinstance(node, ast.ImportFrom) and node.level > 2:
-            raise AssertionError(f"{path}: relative import above the project root")
+            found |= {".".join(a.name.split(".")[:depth]) for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(".".join(node.module.split(".")[:depth]))
+        elif isinstance(node, ast.ImportFrom) and node.level > 0:
+            assert node.level == 1, f"{path}: relative import above its own package"
     return found
+
+
+def test_every_package_is_in_a_layer():
+    packages = {p.parent.name for p in ROOT.glob("*/__init__.py")} - {"benchmarks", "tests"}
+    assert packages == OURS
 
 
 @pytest.mark.parametrize("package", sorted(ALLOWED))
@@ -35,12 +43,25 @@ def test_package_imports_only_lower_layers(package):
         assert used <= ALLOWED[package], f"{path.relative_to(ROOT)} imports {sorted(used - ALLOWED[package])}"
 
 
-def test_balancer_core_and_actors_message_use():
-    # The balancer's core needs no Ray; actors use only the balancer's public message/codec modules.
-    for name in ("core.py", "config.py", "wire.py", "messages.py"):
+def test_the_learning_algorithm_imports_no_application_and_no_ray():
+    for path in sorted((ROOT / "learner").glob("*.py")):
+        assert "learner.app" not in _imports(path, depth=2), path.name
+        assert "ray" not in _imports(path), path.name
+
+
+@pytest.mark.parametrize("package", ["protocol", "nets", "motions"])
+def test_the_lowest_layer_needs_no_ray(package):
+    for path in sorted((ROOT / package).rglob("*.py")):
+        assert "ray" not in _imports(path), path
+
+
+def test_balancer_core_needs_no_ray():
+    for name in ("core.py", "config.py"):
         assert "ray" not in _imports(ROOT / "balancer" / name), name
-    for path in (ROOT / "actors").rglob("*.py"):
-        tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("balancer"):
-                assert node.module in ("balancer", "balancer.messages", "balancer.wire"), (path, node.module)
+
+
+def test_the_rule_catches_a_wrong_way_import(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("import numpy\nfrom learner.app.trainer import Trainer\nfrom balancer import core\n")
+    assert _imports(bad) & OURS == {"learner", "balancer"}
+    assert _imports(bad, depth=2) >= {"learner.app"}

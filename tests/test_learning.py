@@ -10,9 +10,9 @@ that learns nothing still fails it.
 """
 import pytest
 
-from learner.config import preset_config
-from learner.evaluate import evaluate_policy, load_run, untrained_policy
-from learner.trainer import Trainer
+from learner.app.config import preset_config
+from learner.app.evaluate import evaluate_policy, load_run, untrained_policy
+from learner.app.trainer import Trainer
 
 ITERATIONS = 300
 MIN_EXTRA_EPISODE_STEPS = 5.0

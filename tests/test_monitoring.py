@@ -1,7 +1,7 @@
 """The learner's Prometheus endpoint, scraped by a real Prometheus on loopback."""
 from conftest import prometheus_query
 
-from learner.monitoring import RunMetrics, read_metrics
+from learner.app.monitoring import RunMetrics, read_metrics
 
 
 def test_learner_metrics_scraped_by_prometheus(tmp_path, free_port, prometheus_server):

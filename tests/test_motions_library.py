@@ -7,7 +7,8 @@ import pytest
 
 import motions
 from motions import CLIP_NAMES, MotionError, MotionLibrary, load_clip, load_model
-from motions.benchmark import run_benchmark, summarise_clips
+from benchmarks.motions import run_benchmark
+from motions import summarise_clips
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from actors.networks import (ActorCritic, Discriminator, MLP, load_arrays, state_to_arrays,
+from nets.networks import (ActorCritic, Discriminator, MLP, load_arrays, state_to_arrays,
                              style_reward)
-from actors.normalizer import RunningNormalizer
+from nets.normalizer import RunningNormalizer
 
 torch.set_num_threads(2)
 

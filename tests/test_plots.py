@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from learner.plots import PANELS, _series, plot_curves, read_metrics_records
+from learner.app.plots import PANELS, _series, plot_curves, read_metrics_records
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from actors.networks import ActorCritic
+from nets.networks import ActorCritic
 from learner.ppo import (PPO, PPOConfig, action_bound_loss, clipped_surrogate_loss, policy_diagnostics,
                          value_loss)
 from learner.storage import RolloutStorage, compute_gae, minibatch_indices

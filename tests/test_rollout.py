@@ -5,13 +5,13 @@ import pytest
 import ray
 
 from actors.env_config import EnvConfig
-from actors.messages import encode_broadcast, make_codec
-from actors.networks import ActorCritic, Discriminator
-from actors.normalizer import RunningNormalizer
+from protocol.messages import encode_broadcast, make_codec
+from nets.networks import ActorCritic, Discriminator, state_to_arrays
+from nets.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor, RolloutWorker
 from balancer import BalancerConfig
 from balancer.service import start_balancer
-from balancer.wire import WireError
+from protocol.wire import WireError
 
 HIDDEN = (32, 32)
 ENV = EnvConfig().to_dict()
@@ -23,7 +23,7 @@ def _broadcast(codec, sizes, version=1, weights_version=1, seed=0):
     torch.manual_seed(seed)
     policy = ActorCritic(sizes["obs"], sizes["action"], HIDDEN)
     disc = Discriminator(sizes["amp_obs"], HIDDEN)
-    return encode_broadcast(codec, policy=policy, disc=disc,
+    return encode_broadcast(codec, policy=state_to_arrays(policy), disc=state_to_arrays(disc),
                             obs_norm_state=RunningNormalizer(sizes["obs"]).state_dict(),
                             amp_norm_state=RunningNormalizer(sizes["amp_obs"]).state_dict(),
                             policy_version=version, disc_version=version + 100,
@@ -142,7 +142,7 @@ def test_batched_log_probs_values_and_style_match_the_networks():
     equal what the networks give for the stored (normalised) observations and actions."""
     import torch
 
-    from actors.networks import style_reward
+    from nets.networks import style_reward
 
     worker = _worker(seed=2)
     codec = make_codec()

@@ -8,11 +8,11 @@ import pytest
 import ray
 import torch
 
-from learner.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
-from learner.cli import main
-from learner.config import preset_config
-from learner.monitoring import read_metrics
-from learner.trainer import Trainer
+from learner.app.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
+from learner.app.cli import main
+from learner.app.config import preset_config
+from learner.app.monitoring import read_metrics
+from learner.app.trainer import Trainer
 
 REQUIRED = ("step", "env_steps", "w_task", "w_style", "weights_version", "phase", "ma_task", "ma_style",
             "task_reward_mean", "style_reward_mean", "disc_loss", "disc_agent_acc", "disc_demo_acc",

@@ -1,14 +1,14 @@
-"""balancer.wire codec and balancer.messages: round trips and every rejection case."""
+"""protocol.wire codec and protocol.messages: round trips and every rejection case."""
 import math
 
 import msgpack
 import numpy as np
 import pytest
 
-from balancer import RewardBalancer, RewardReport, Weights, WeightsUpdate
-from balancer.messages import (decode_report, decode_weights, default_codec, encode_report,
+from balancer import RewardBalancer, RewardReport, Weights
+from protocol.messages import (decode_report, decode_weights, encode_report, make_codec,
                                encode_weights)
-from balancer.wire import (SCHEMA_VERSION, Array, ArrayMap, Codec, MessageSchema, Scalar,
+from protocol.wire import (SCHEMA_VERSION, Array, ArrayMap, Codec, MessageSchema, Scalar,
                            StrFloatMap, WireError)
 
 ROLLOUT = MessageSchema("rollout", {
@@ -318,18 +318,15 @@ def test_reward_report_round_trip():
                      weights_version=7)
     data = encode_report(r)
     assert decode_report(data) == r
-    assert RewardReport.from_wire(r.to_wire()) == r
-    assert default_codec().decode(data, expect="reward_report")["count"] == 512
+    assert make_codec().decode(data, expect="reward_report")["count"] == 512
 
 
-def test_weights_update_round_trip_from_balancer():
+def test_weights_round_trip_from_balancer():
     b = RewardBalancer()
     b.report(task=0.3, style=0.1, count=1)
     w = b.step(5000)
     u = decode_weights(encode_weights(w))
-    assert u == WeightsUpdate.from_weights(w) and u.to_weights() == w
-    assert isinstance(u.to_weights(), Weights)
-    assert decode_weights(encode_weights(u)) == u
+    assert u == w and isinstance(u, Weights)
 
 
 def test_messages_reject_bad_values_and_wrong_kind():
@@ -341,15 +338,15 @@ def test_messages_reject_bad_values_and_wrong_kind():
         encode_report(RewardReport(3, 1, 0.1, 0.1, 1, 0))
     with pytest.raises(WireError, match="expected a 'weights' message"):
         decode_weights(encode_report(RewardReport("a", 1, 0.1, 0.1, 1, 0)))
-    body = body_of(encode_weights(WeightsUpdate(0.5, 0.5, 1, "initial", 0)))
+    body = body_of(encode_weights(Weights(0.5, 0.5, 1, "initial", 0)))
     body["style"] = math.inf
     with pytest.raises(WireError, match="weights.style: must be finite"):
         decode_weights(envelope("weights", body))
 
 
 def test_messages_with_an_extended_codec():
-    codec = default_codec(ROLLOUT)
+    codec = make_codec(ROLLOUT)
     r = RewardReport("a", 1, 0.1, 0.2, 3, 0)
     assert decode_report(encode_report(r, codec), codec) == r
     assert codec.decode(codec.encode("rollout", rollout()))["actor_id"] == "a0"
-    assert "rollout" not in default_codec()
+    assert "rollout" not in make_codec()

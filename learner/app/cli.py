@@ -11,11 +11,8 @@ import json
 import sys
 from pathlib import Path
 
-BENCH_PARTS = ("motions", "actors", "balancer", "learner")
-
-
 def _cmd_motions(args: argparse.Namespace) -> int:
-    from motions.benchmark import summarise_clips
+    from motions import summarise_clips
 
     rows = summarise_clips()
     print(f"{'clip':<6} {'fps':>5} {'frames':>7} {'duration s':>11} {'speed m/s':>10} {'loop':>5}")
@@ -25,30 +22,18 @@ def _cmd_motions(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_runner(part: str):
-    if part == "motions":
-        from motions.benchmark import run_benchmark
-    elif part == "actors":
-        from actors.benchmark import run_benchmark
-    elif part == "balancer":
-        from balancer.benchmark import run_benchmark
-    else:
-        from learner.benchmark import run_benchmark
-    return run_benchmark
-
-
 def _cmd_bench(args: argparse.Namespace) -> int:
-    parts = BENCH_PARTS if args.part == "all" else (args.part,)
-    results: dict[str, float] = {}
-    for part in parts:
-        print(f"== bench {part} ==", flush=True)
-        figures = _bench_runner(part)(seconds=args.seconds)
-        for key, value in figures.items():
-            print(f"  {key:<44} {value:>14.4g}" if isinstance(value, (int, float)) else f"  {key:<44} {value}")
-        results.update(figures)
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
-        print(f"wrote {args.json}")
+    # The benchmarks live in the source checkout, beside the packages, and are not installed.
+    source_root = Path(__file__).resolve().parents[2]
+    if not (source_root / "benchmarks" / "__main__.py").is_file():
+        print("phased-amp bench: the benchmarks ship with the source checkout (benchmarks/), not with an "
+              "installed wheel; run `python -m benchmarks` there", file=sys.stderr)
+        return 2
+    if str(source_root) not in sys.path:
+        sys.path.insert(0, str(source_root))
+    from benchmarks.__main__ import run
+
+    run(args.part, args.seconds, args.json)
     return 0
 
 
@@ -58,7 +43,7 @@ _RUN_SHAPING_FLAGS = ("motion", "schedule", "alpha", "update_interval", "iterati
 
 
 def _train_config(args: argparse.Namespace):
-    from learner.config import ConfigError, TrainConfig, preset_config
+    from learner.app.config import ConfigError, TrainConfig, preset_config
 
     if args.out is None:
         args.out = f"runs/{args.motion or 'walk'}-{args.schedule or 'phased'}"
@@ -89,8 +74,8 @@ def _train_config(args: argparse.Namespace):
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from learner.config import ConfigError
-    from learner.checkpoint import CheckpointError, list_checkpoints
+    from learner.app.config import ConfigError
+    from learner.app.checkpoint import CheckpointError, list_checkpoints
 
     try:
         config = _train_config(args)
@@ -101,8 +86,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except (ConfigError, CheckpointError) as exc:
         print(f"phased-amp train: {exc}", file=sys.stderr)
         return 2
-    from learner.plots import plot_curves
-    from learner.trainer import Trainer
+    from learner.app.plots import plot_curves
+    from learner.app.trainer import Trainer
 
     try:
         trainer = Trainer(config, run_dir, resume=args.resume)
@@ -130,9 +115,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from learner.checkpoint import CheckpointError
-    from learner.config import ConfigError
-    from learner.evaluate import evaluate_run
+    from learner.app.checkpoint import CheckpointError
+    from learner.app.config import ConfigError
+    from learner.app.evaluate import evaluate_run
 
     try:
         result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed)
@@ -152,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_motions)
 
     p = sub.add_parser("bench", help="run the shipped benchmarks (ratios measured side by side)")
-    p.add_argument("part", nargs="?", default="all", choices=BENCH_PARTS + ("all",))
+    p.add_argument("part", nargs="?", default="all", choices=("motions", "actors", "balancer", "learner", "all"))
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
     p.set_defaults(func=_cmd_bench)

@@ -10,9 +10,9 @@ import time
 import mujoco
 import numpy as np
 
-from .clip import CLIP_NAMES, load_clip
-from .library import MotionLibrary
-from .model import load_model
+from motions.clip import CLIP_NAMES, load_clip
+from motions.library import MotionLibrary
+from motions.model import load_model
 
 #: Required demo throughput (stacked observations per second, one core).
 TARGET_AMP_OBS_PER_S = 50_000.0
@@ -58,13 +58,3 @@ def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
         "motions_grid_points": float(library.grid_points),
     }
 
-
-def summarise_clips() -> list[dict]:
-    """One dict per shipped clip: name, fps, frames, duration (s), speed (m/s), loop."""
-    model = load_model()
-    out = []
-    for name in CLIP_NAMES:
-        clip = load_clip(name, model)
-        out.append({"name": clip.name, "fps": clip.fps, "frames": clip.num_frames,
-                    "duration": clip.duration, "speed": clip.speed, "loop": clip.loop})
-    return out

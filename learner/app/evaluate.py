@@ -41,11 +41,11 @@ import torch
 
 from actors.env import HumanoidEnv
 from actors.env_config import EnvConfig
-from actors.networks import ActorCritic, Discriminator, style_reward
-from actors.normalizer import RunningNormalizer
-from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
-from learner.config import ConfigError, NetworkConfig, TrainConfig
-from learner.pose_error import PoseErrorMetric
+from nets.networks import ActorCritic, Discriminator, style_reward
+from nets.normalizer import RunningNormalizer
+from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from learner.app.config import ConfigError, NetworkConfig, TrainConfig
+from motions.pose_error import PoseErrorMetric
 
 EVAL_FILE = "eval.json"
 
@@ -93,7 +93,7 @@ def load_run(run_dir: Path, seed: int | None = None) -> RunArtifacts:
     """Config, latest checkpoint, env, networks and normalisers of a run folder.
 
     Every problem (no config.json, no checkpoint, a corrupt checkpoint, weights that do not fit the
-    config) is a :class:`~learner.checkpoint.CheckpointError` naming the file.
+    config) is a :class:`~learner.app.checkpoint.CheckpointError` naming the file.
     """
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)

@@ -4,7 +4,7 @@ Everything is measured in one run, side by side, on this machine, for the defaul
 (``NUM_ENVS`` envs, ``HORIZON`` steps per batch, 256 x 256 networks):
 
 - ``physics_*`` / ``env_*``: raw ``mj_step`` of the shipped model on one core under random actions, and
-  the env's own overhead on top (from ``actors.benchmark_physics``);
+  the env's own overhead on top (from ``benchmarks.physics``);
 - ``physics_actor_states_mj_steps_per_s``: raw ``mj_step`` on the states a rollout actor really steps
   (recorded from an actor running the benchmark's policy, replayed one by one: only the ``mj_step``
   calls are timed). MuJoCo's cost per step depends on the state (contacts, solver iterations): these
@@ -35,15 +35,15 @@ import numpy as np
 import ray
 import torch
 
-from actors.benchmark_physics import PhysicsReplay
-from actors.benchmark_physics import run_benchmark as physics_benchmark
+from benchmarks.physics import PhysicsReplay
+from benchmarks.physics import run_benchmark as physics_benchmark
 from actors.env_config import EnvConfig
-from actors.messages import encode_broadcast, make_codec
-from actors.networks import ActorCritic, Discriminator, gaussian_log_prob
-from actors.normalizer import RunningNormalizer
+from protocol.messages import encode_broadcast, make_codec
+from nets.networks import ActorCritic, Discriminator, gaussian_log_prob, state_to_arrays
+from nets.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor, RolloutWorker, ray_system_config
 
-# The default preset's actor (learner.config.preset_config("default"); tests/test_actor_benchmark.py
+# The default preset's actor (learner.app.config.preset_config("default"); tests/test_actor_benchmark.py
 # checks they agree): envs per actor, horizon, network sizes and the policy's fixed log-std.
 NUM_ENVS = 32
 HORIZON = 32
@@ -58,7 +58,7 @@ def _broadcast(worker_sizes: dict) -> bytes:
     obs, act, amp = worker_sizes["obs"], worker_sizes["action"], worker_sizes["amp_obs"]
     torch.manual_seed(0)
     policy, disc = ActorCritic(obs, act, HIDDEN, init_log_std=INIT_LOG_STD), Discriminator(amp, HIDDEN)
-    return encode_broadcast(make_codec(), policy=policy, disc=disc,
+    return encode_broadcast(make_codec(), policy=state_to_arrays(policy), disc=state_to_arrays(disc),
                             obs_norm_state=RunningNormalizer(obs).state_dict(),
                             amp_norm_state=RunningNormalizer(amp).state_dict(), policy_version=1,
                             disc_version=1, weights_version=1, w_task=0.5, w_style=0.5)

@@ -28,7 +28,7 @@ views of the message buffer. This is safe for in-place use and for
 ``torch.from_numpy``, at the cost of one memcpy per array.
 
 The schemas of the balancer's messages, and a ``default_codec()`` factory
-holding them, are in :mod:`balancer.messages`.
+holding them, are in :mod:`protocol.messages`.
 """
 from __future__ import annotations
 

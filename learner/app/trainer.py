@@ -30,17 +30,17 @@ import ray
 import torch
 
 import motions
-from actors.messages import encode_broadcast, make_codec, report_of_batch
-from actors.networks import ActorCritic, Discriminator
-from actors.normalizer import RunningNormalizer
+from protocol.messages import encode_broadcast, make_codec, report_of_batch
+from nets.networks import ActorCritic, Discriminator, state_to_arrays
+from nets.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor, ray_system_config
-from balancer.messages import decode_weights, encode_report
+from protocol.messages import decode_weights, encode_report
 from balancer.service import start_balancer
 from learner.amp import AMPDiscriminatorTrainer
-from learner.checkpoint import (CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint,
+from learner.app.checkpoint import (CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint,
                                 to_numpy_tree, to_torch_tree)
-from learner.config import ConfigError, TrainConfig
-from learner.monitoring import RunMetrics, read_metrics
+from learner.app.config import ConfigError, TrainConfig
+from learner.app.monitoring import RunMetrics, read_metrics
 from learner.ppo import PPO
 from learner.storage import RolloutStorage
 
@@ -139,7 +139,8 @@ class Trainer:
         for v in [v for v in self._norm_by_version if v < self.policy_version - 2]:
             del self._norm_by_version[v]
         return ray.put(encode_broadcast(
-            self.codec, policy=self.actor_critic, disc=self.discriminator, obs_norm_state=obs_state,
+            self.codec, policy=state_to_arrays(self.actor_critic), disc=state_to_arrays(self.discriminator),
+            obs_norm_state=obs_state,
             amp_norm_state=amp_state, policy_version=self.policy_version, disc_version=self.policy_version,
             weights_version=weights.version, w_task=weights.task, w_style=weights.style))
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from actors.networks import ActorCritic, Discriminator
+from nets.networks import ActorCritic, Discriminator
 from learner.amp import AMPDiscriminatorTrainer
-from learner.config import preset_config
+from learner.app.config import preset_config
 from learner.ppo import PPO
 from learner.storage import RolloutStorage
 
@@ -91,9 +91,9 @@ def _bare_rate(cfg, seconds: float, ppo_mb: int, disc_mb: int) -> float:
 def _system_rates(seconds: float) -> tuple[float, float]:
     import ray
 
-    from actors.benchmark import _actors_rate
-    from balancer.messages import decode_weights
-    from learner.trainer import Trainer
+    from benchmarks.actors import _actors_rate
+    from protocol.messages import decode_weights
+    from learner.app.trainer import Trainer
 
     with tempfile.TemporaryDirectory() as tmp:
         probe = preset_config("default", iterations=3, out=str(Path(tmp) / "probe"))

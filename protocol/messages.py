@@ -1,17 +1,33 @@
-"""Wire schemas of what the rollout actors exchange with the learner.
+"""Every message of the system: its wire schema and, for the balancer's two, a typed record.
 
-Data flow: the learner encodes one ``broadcast`` (policy, discriminator, observation normalisers, the
-balancer's current weights, all versioned) -> ``ray.put`` once -> every rollout actor decodes the same
-object -> each actor returns one ``trajectory`` batch. Both use the project's single msgpack codec
-(``balancer.wire``); the actors' reward reports to the balancer use the balancer's own
-``RewardReport`` type. No pickle on this path.
+``reward_report`` (actor -> balancer), ``weights`` (balancer -> learner), ``broadcast`` (learner ->
+actors: policy, discriminator and normalisers of one version) and ``trajectory`` (actor -> learner).
 """
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 
-from balancer.messages import RewardReport, default_codec
-from balancer.wire import Array, ArrayMap, Codec, MessageSchema, Scalar, StrFloatMap
+from .records import RewardReport, Weights
+from .wire import Array, ArrayMap, Codec, MessageSchema, Scalar, StrFloatMap
+
+REWARD_REPORT_SCHEMA = MessageSchema("reward_report", {
+    "actor_id": str,
+    "seq": int,
+    "task": Scalar(float, finite=True),
+    "style": Scalar(float, finite=True),
+    "count": int,
+    "weights_version": int,
+})
+
+WEIGHTS_SCHEMA = MessageSchema("weights", {
+    "task": Scalar(float, finite=True),
+    "style": Scalar(float, finite=True),
+    "version": int,
+    "phase": str,
+    "step": int,
+})
 
 BROADCAST_SCHEMA = MessageSchema("broadcast", {
     "policy_version": int,
@@ -49,10 +65,35 @@ TRAJECTORY_SCHEMA = MessageSchema("trajectory", {
     "physics_seconds": Scalar(float, finite=True),
 })
 
+SCHEMAS = (REWARD_REPORT_SCHEMA, WEIGHTS_SCHEMA, BROADCAST_SCHEMA, TRAJECTORY_SCHEMA)
 
-def make_codec() -> Codec:
-    """A codec that knows every message of the system (balancer's and actors')."""
-    return default_codec(BROADCAST_SCHEMA, TRAJECTORY_SCHEMA)
+
+def make_codec(*extra: MessageSchema) -> Codec:
+    """A new codec that knows every message of the system, plus ``extra``."""
+    return Codec((*SCHEMAS, *extra))
+
+
+_CODEC = make_codec()  # private; never handed out, so never mutated
+
+
+def _pick(codec: Codec | None) -> Codec:
+    return _CODEC if codec is None else codec
+
+
+def encode_report(report: RewardReport, codec: Codec | None = None) -> bytes:
+    return _pick(codec).encode("reward_report", asdict(report))
+
+
+def decode_report(data: bytes, codec: Codec | None = None) -> RewardReport:
+    return RewardReport(**_pick(codec).decode(data, expect="reward_report"))
+
+
+def encode_weights(weights: Weights, codec: Codec | None = None) -> bytes:
+    return _pick(codec).encode("weights", asdict(weights))
+
+
+def decode_weights(data: bytes, codec: Codec | None = None) -> Weights:
+    return Weights(**_pick(codec).decode(data, expect="weights"))
 
 
 def pack_normalizer(state: dict) -> dict[str, np.ndarray]:
@@ -69,15 +110,13 @@ def unpack_normalizer(arrays: dict[str, np.ndarray]) -> dict:
     return {"mean": arrays["mean"], "var": arrays["var"], "count": float(arrays["count"])}
 
 
-def encode_broadcast(codec: Codec, *, policy, disc, obs_norm_state: dict, amp_norm_state: dict,
-                     policy_version: int, disc_version: int, weights_version: int, w_task: float,
-                     w_style: float) -> bytes:
-    """Encode one versioned broadcast from the live modules and normaliser states."""
-    from .networks import state_to_arrays
-
+def encode_broadcast(codec: Codec, *, policy: dict[str, np.ndarray], disc: dict[str, np.ndarray],
+                     obs_norm_state: dict, amp_norm_state: dict, policy_version: int, disc_version: int,
+                     weights_version: int, w_task: float, w_style: float) -> bytes:
+    """Encode one versioned broadcast from parameter arrays and normaliser states."""
     return codec.encode("broadcast", {
         "policy_version": policy_version, "disc_version": disc_version, "weights_version": weights_version,
-        "w_task": w_task, "w_style": w_style, "policy": state_to_arrays(policy), "disc": state_to_arrays(disc),
+        "w_task": w_task, "w_style": w_style, "policy": policy, "disc": disc,
         "obs_norm": pack_normalizer(obs_norm_state), "amp_norm": pack_normalizer(amp_norm_state)})
 
 

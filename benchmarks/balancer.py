@@ -50,9 +50,9 @@ import uuid
 
 import ray
 
-from .config import BalancerConfig
-from .messages import RewardReport, decode_weights, encode_report
-from .service import get_balancer, start_balancer
+from balancer.config import BalancerConfig
+from balancer.service import get_balancer, start_balancer
+from protocol.messages import RewardReport, decode_weights, encode_report
 
 TARGET_REPORT_FRACTION = 0.01
 BATCH_TRANSITIONS = 2048

@@ -22,8 +22,8 @@ import time
 import mujoco
 import numpy as np
 
-from .env_config import EnvConfig
-from .vec_env import VecHumanoidEnv
+from actors.env_config import EnvConfig
+from actors.vec_env import VecHumanoidEnv
 
 NUM_ENVS = 16
 ROUNDS = 4

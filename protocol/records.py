@@ -1,0 +1,33 @@
+"""The balancer's two message records as plain dataclasses (stdlib only, so the balancer core stays pure Python)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RewardReport:
+    """One actor's reward magnitudes: mean |r_task|, mean |r_style| over ``count`` transitions,
+    collected under weights ``weights_version`` (0: none received yet). ``seq`` counts this actor's
+    reports, so that duplicates or gaps can be seen.
+
+    The wire checks types and finiteness only; ``RewardBalancer.report`` checks the values
+    (>= 0, count >= 1)."""
+
+    actor_id: str
+    seq: int
+    task: float
+    style: float
+    count: int
+    weights_version: int
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Reward weights published by the balancer. ``version`` 0 means nothing has been published yet
+    (the 0.5/0.5 placeholder); ``step`` is the learner step they were published at."""
+
+    task: float
+    style: float
+    version: int
+    phase: str
+    step: int
