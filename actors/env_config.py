@@ -13,6 +13,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from protocol.records_io import from_plain_dict, to_plain_dict
+
 _FLOAT_FIELDS = ("episode_seconds", "default_pose_share", "fall_height", "target_reached_radius",
                  "action_scale", "pd_kp_scale", "pd_kd_scale", "reset_lift_margin")
 _INT_FIELDS = ("control_hz", "sim_hz", "amp_num_frames", "termination_grace_steps", "rsi_grid_hz")
@@ -158,22 +160,12 @@ class EnvConfig:
     # ------------------------------------------------------------ serialisation
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (tuples become lists)."""
-        out = dataclasses.asdict(self)
-        for key, value in out.items():
-            if isinstance(value, tuple):
-                out[key] = list(value)
-        return out
+        return to_plain_dict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "EnvConfig":
         """Inverse of to_dict; unknown keys raise ValueError naming them (missing keys take defaults)."""
-        if not isinstance(data, Mapping):
-            raise ValueError(f"EnvConfig.from_dict expects a mapping, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"EnvConfig: unknown field(s) {unknown}")
-        return cls(**dict(data))
+        return from_plain_dict(cls, data, "EnvConfig")
 
     def replace(self, **changes: Any) -> "EnvConfig":
         """A copy with some fields changed (validated)."""

@@ -7,7 +7,6 @@ This module holds only the settings. It imports nothing but the stdlib.
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -15,6 +14,8 @@ import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from protocol.records_io import from_plain_dict, to_plain_dict
 
 SCHEDULES = ("fixed", "ema", "phased")
 
@@ -103,19 +104,13 @@ class BalancerConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of the fields (JSON/msgpack-able)."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return to_plain_dict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> BalancerConfig:
         """Build a config from ``to_dict()`` output. Unknown keys are an error;
         missing keys take their defaults."""
-        if not isinstance(data, Mapping):
-            raise BalancerError(f"BalancerConfig.from_dict needs a mapping, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise BalancerError(f"BalancerConfig.from_dict: unknown field(s) {unknown}")
-        return cls(**data)
+        return from_plain_dict(cls, data, "BalancerConfig", BalancerError)
 
     def fingerprint(self) -> str:
         """Short hash of the fields (saved in state dicts, so that a state is

@@ -8,13 +8,14 @@ a bad one. Loading uses ``torch.load(weights_only=True)`` (no arbitrary code) an
 """
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from learner.app.files import write_atomic
 
 FORMAT = "phased-amp-checkpoint"
 FORMAT_VERSION = 1
@@ -40,16 +41,7 @@ def save_checkpoint(run_dir: Path, state: dict[str, Any], keep: int = 3) -> Path
     folder = checkpoint_dir(run_dir)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"step-{int(state['step']):07d}.pt"
-    tmp = folder / f".{path.name}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        load_checkpoint(tmp)  # read it back before it may replace anything
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_atomic(path, lambda f: torch.save(state, f), check=load_checkpoint)  # read back before replacing
     for old in list_checkpoints(run_dir)[:-keep]:
         old.unlink(missing_ok=True)
     return path

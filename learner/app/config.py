@@ -7,7 +7,6 @@ learner) and never re-reads the command line.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -17,7 +16,10 @@ from typing import Any, Mapping
 from actors.env_config import EnvConfig
 from balancer import BalancerConfig
 from learner.amp import AMPConfig
+from learner.app.files import write_atomic
 from learner.ppo import PPOConfig
+from nets.networks import ACTIVATIONS
+from protocol.records_io import from_plain_dict, to_plain_dict
 
 PRESETS = ("default", "paper")
 
@@ -45,8 +47,8 @@ class NetworkConfig:
             sizes = getattr(self, name)
             if not sizes or not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in sizes):
                 raise ConfigError(f"network.{name} = {sizes!r}: expected positive integer layer sizes")
-        if self.activation not in ("relu", "elu", "tanh", "silu"):
-            raise ConfigError(f"network.activation = {self.activation!r}: expected relu, elu, tanh or silu")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(f"network.activation = {self.activation!r}: expected one of {sorted(ACTIVATIONS)}")
         if not isinstance(self.learn_std, bool):
             raise ConfigError(f"network.learn_std = {self.learn_std!r}: expected true or false")
         if not math.isfinite(self.init_log_std):
@@ -120,11 +122,11 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         return {
             "preset": self.preset,
-            "run": dataclasses.asdict(self.run),
+            "run": to_plain_dict(self.run),
             "env": self.env.to_dict(),
-            "network": _listify(dataclasses.asdict(self.network)),
-            "ppo": dataclasses.asdict(self.ppo),
-            "amp": _listify(dataclasses.asdict(self.amp)),
+            "network": to_plain_dict(self.network),
+            "ppo": to_plain_dict(self.ppo),
+            "amp": to_plain_dict(self.amp),
             "balancer": self.balancer.to_dict(),
         }
 
@@ -139,11 +141,11 @@ class TrainConfig:
         try:
             return cls(
                 preset=data.get("preset", "default"),
-                run=_build(RunConfig, data.get("run", {}), "run"),
+                run=from_plain_dict(RunConfig, data.get("run", {}), f"config.run", ConfigError),
                 env=EnvConfig.from_dict(data.get("env", {})),
-                network=_build(NetworkConfig, data.get("network", {}), "network"),
-                ppo=_build(PPOConfig, data.get("ppo", {}), "ppo"),
-                amp=_build(AMPConfig, data.get("amp", {}), "amp"),
+                network=from_plain_dict(NetworkConfig, data.get("network", {}), f"config.network", ConfigError),
+                ppo=from_plain_dict(PPOConfig, data.get("ppo", {}), f"config.ppo", ConfigError),
+                amp=from_plain_dict(AMPConfig, data.get("amp", {}), f"config.amp", ConfigError),
                 balancer=BalancerConfig.from_dict(data.get("balancer", {})),
             ).validate()
         except ConfigError:
@@ -152,9 +154,7 @@ class TrainConfig:
             raise ConfigError(f"config: {exc}") from exc
 
     def save(self, path: Path) -> None:
-        tmp = Path(path).with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
-        tmp.replace(path)
+        write_atomic(path, json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
 
     @classmethod
     def load(cls, path: Path) -> "TrainConfig":
@@ -163,21 +163,6 @@ class TrainConfig:
         except (OSError, json.JSONDecodeError) as exc:
             raise ConfigError(f"{path}: cannot read config: {exc}") from exc
         return cls.from_dict(data)
-
-
-def _listify(d: dict) -> dict:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
-
-
-def _build(cls, data: Any, section: str):
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"config.{section} must be an object")
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(f"config.{section}: unknown field(s) {unknown}")
-    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-    return cls(**kwargs)
 
 
 def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:

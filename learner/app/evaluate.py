@@ -29,9 +29,6 @@ with ``seed``.
 """
 from __future__ import annotations
 
-import json
-import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -45,6 +42,7 @@ from nets.networks import ActorCritic, Discriminator, style_reward
 from nets.normalizer import RunningNormalizer
 from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from learner.app.config import ConfigError, NetworkConfig, TrainConfig
+from learner.app.files import write_json_atomic
 from motions.pose_error import PoseErrorMetric
 
 EVAL_FILE = "eval.json"
@@ -247,29 +245,3 @@ def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0, deterministic
     write_json_atomic(run.run_dir / EVAL_FILE, result)
     return result
 
-
-def write_json_atomic(path: Path, obj: Any) -> Path:
-    """Write ``obj`` as JSON (non-finite floats become null) via a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    text = json.dumps(_finite(obj), indent=2, sort_keys=True) + "\n"
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj

@@ -14,6 +14,8 @@ from typing import Any
 
 from prometheus_client import CollectorRegistry, Gauge, start_http_server
 
+from balancer.core import PHASES
+
 # Metrics exported to Prometheus as phased_amp_learner_<name>.
 EXPORTED = ("step", "env_steps", "w_task", "w_style", "weights_version", "ma_task", "ma_style",
             "task_reward_mean", "style_reward_mean", "disc_loss", "disc_agent_acc", "disc_demo_acc",
@@ -46,7 +48,7 @@ class RunMetrics:
                 gauge.set(value)
         phase = record.get("phase")
         if isinstance(phase, str):
-            for p in ("initial", "transition", "adaptive", "fixed"):
+            for p in PHASES:
                 self._phase.labels(phase=p).set(1.0 if p == phase else 0.0)
 
     def close(self) -> None:

@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Sequence
+
+from learner.app.files import write_atomic
 
 #: Panels: (title, [(metric key, label)], right-axis series or None).
 PANELS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[tuple[str, str], ...]], ...] = (
@@ -137,13 +138,7 @@ def plot_curves(metrics_path: Path, out_png: Path, total_steps: int | None = Non
         fig.suptitle(subtitle, fontsize=9)
         fig.tight_layout()
         out_png.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out_png.with_name(f".{out_png.stem}.tmp-{os.getpid()}.png")
-        try:
-            fig.savefig(tmp, format="png", dpi=100)
-            os.replace(tmp, out_png)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        write_atomic(out_png, lambda f: fig.savefig(f, format="png", dpi=100))
     finally:
         plt.close(fig)
     return out_png
