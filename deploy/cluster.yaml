@@ -36,8 +36,8 @@ setup_commands:
 
 head_start_ray_commands:
   - ray stop
-  # --system-config: actors.rollout.ray_system_config() (trajectory batches returned inline, not via the object store)
-  - ray start --head --port=6379 --metrics-export-port=8080 --autoscaling-config=~/ray_bootstrap_config.yaml --system-config='{"max_direct_call_object_size":8388608}'
+  # The Ray settings training runs under (`phased-amp ray-config` prints actors.rollout.ray_system_config()).
+  - ray start --head --port=6379 --metrics-export-port=8080 --autoscaling-config=~/ray_bootstrap_config.yaml --system-config="$(phased-amp ray-config)"
 
 worker_start_ray_commands:
   - ray stop

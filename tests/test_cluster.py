@@ -42,9 +42,11 @@ def test_train_joins_a_running_cluster(tmp_path, free_port):
 
 
 def test_cluster_launch_file_starts_ray_with_the_projects_settings():
-    """deploy/cluster.yaml's head (what `ray up` starts) gets actors.rollout.ray_system_config()."""
+    """deploy/cluster.yaml's head (what `ray up` starts) gets actors.rollout.ray_system_config(), printed
+    by the command its start line runs."""
     text = (Path(__file__).resolve().parents[1] / "deploy" / "cluster.yaml").read_text()
     heads = [line for line in text.splitlines() if "ray start --head" in line]
     assert len(heads) == 1
-    value = heads[0].split("--system-config=", 1)[1].strip().strip("'")
-    assert json.loads(value) == ray_system_config()
+    assert '--system-config="$(phased-amp ray-config)"' in heads[0]
+    printed = subprocess.run([str(BIN / "phased-amp"), "ray-config"], capture_output=True, text=True, check=True)
+    assert json.loads(printed.stdout) == ray_system_config()

@@ -129,6 +129,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ray_config(args: argparse.Namespace) -> int:
+    from actors.rollout import ray_system_config
+
+    print(json.dumps(ray_system_config(), sort_keys=True))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="phased-amp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -141,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("ray-config", help="print the Ray system config a cluster head needs (ray start --system-config)")
+    p.set_defaults(func=_cmd_ray_config)
 
     p = sub.add_parser("train", help="train AMP (local Ray by default; --address joins a cluster)")
     p.add_argument("--motion", choices=("walk", "jog", "run"), default=None, help="reference clip (default walk)")
