@@ -1,10 +1,4 @@
-"""Settings of the humanoid environment, and their validation.
-
-Where this sits in the data flow: motions (clips, AMP features) -> env (built from an ``EnvConfig``)
--> rollout actor -> learner / balancer. The rollout actor ships an ``EnvConfig`` to its workers as a
-plain dict (``to_dict`` / ``from_dict``), so every field is a JSON-friendly scalar or tuple.
-This module imports nothing but the stdlib.
-"""
+"""Settings of the humanoid environment and their validation; sent to rollout actors as a plain dict."""
 from __future__ import annotations
 
 import dataclasses

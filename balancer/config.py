@@ -1,10 +1,4 @@
-"""Settings of the reward balancer, and their validation.
-
-Where this sits in the data flow: rollout actors report raw mean |r_task| and
-|r_style| magnitudes -> the balancer service (a ``RewardBalancer`` built from a
-``BalancerConfig``) -> task/style weights broadcast to the learner and actors.
-This module holds only the settings. It imports nothing but the stdlib.
-"""
+"""Settings of the reward balancer and their validation (stdlib only)."""
 from __future__ import annotations
 
 import hashlib

@@ -1,12 +1,5 @@
-"""The reward balancer: turns reported reward magnitudes into task/style weights.
-
-Where this sits in the data flow: rollout actors report raw mean |r_task| and
-|r_style| magnitudes -> the balancer service feeds them to
-``RewardBalancer.report`` and calls ``RewardBalancer.step`` with the learner
-step -> the ``Weights`` it publishes are broadcast to the learner and the
-actors. This module is pure Python (stdlib ``math`` only). It does no I/O and
-needs no Ray or numpy.
-"""
+"""The reward balancer: EMAs of the reported reward magnitudes -> bounded, normalised, phased task/style
+weights. Pure Python: no I/O, no Ray, no numpy."""
 from __future__ import annotations
 
 import math

@@ -1,38 +1,4 @@
-"""Prometheus metrics of the reward balancer service.
-
-Where this sits in the data flow: rollout actors send raw mean |r_task| /
-|r_style| magnitude reports directly to the balancer service
-(``balancer.service``); the learner calls ``step(s)`` on it every iteration and
-broadcasts the returned weights with the policy; the learner multiplies the
-rewards by exactly those weights. This module only *observes* that flow: the
-service updates a :class:`BalancerMetrics` after every report and step, and
-the metrics are served on the service's own ``/metrics`` endpoint (scraped by
-Prometheus, see ``deploy/prometheus.yml``, job ``phased-amp-balancer``).
-
-Every metric lives on the object's own ``CollectorRegistry`` (never the
-process-global one), so several balancers, or a balancer and a learner, can
-live in one process without name clashes.
-
-Metrics (prefix ``phased_amp_balancer_``):
-
-- gauges ``ma_task``, ``ma_style`` (EMAs of the reported magnitudes),
-  ``weight_task``, ``weight_style`` (the *published* weights, the ones the
-  learner uses), ``computed_weight_task``, ``computed_weight_style`` (what the
-  current MAs would give), ``weights_version``, ``published_step``,
-  ``next_refresh_step``, ``transitions_reported``, ``actors_seen``;
-- gauge ``phase{phase=...}``: 1 for the phase of the published weights, 0 for
-  the others (all of ``core.PHASES`` are always exported);
-- counters ``reports_accepted_total``, ``reports_duplicate_total``,
-  ``reports_missing_total`` (sequence gaps: reports an actor numbered but that
-  never arrived), ``reports_rejected_total{reason=...}`` (every reason of
-  :data:`REJECT_REASONS` is exported from 0), ``report_seconds_total``
-  (service time spent in ``report``).
-
-Counters count since *this process* started, as Prometheus expects
-(``rate()``/``increase()`` handle the reset when the service is restarted);
-the run totals, which survive a restart through the checkpointed state, are
-in ``BalancerService.stats()``.
-"""
+"""Prometheus metrics of the balancer service, on the service's own registry and ``/metrics`` endpoint."""
 from __future__ import annotations
 
 from typing import Any
@@ -55,7 +21,18 @@ REJECT_REASONS = ("decode", "kind", "schema", "value", "stale", "internal")
 
 
 class BalancerMetrics:
-    """The balancer's metrics on one ``CollectorRegistry`` (a new one unless given)."""
+    """The balancer's metrics on one ``CollectorRegistry`` (a new one unless given, never the global one,
+    so several balancers and a learner can share a process).
+
+    Prefix ``phased_amp_balancer_``. Gauges ``ma_task``, ``ma_style``, ``weight_task``, ``weight_style``
+    (the published weights, the ones the learner uses), ``computed_weight_task``/``_style`` (what the
+    current MAs would give), ``weights_version``, ``published_step``, ``next_refresh_step``,
+    ``transitions_reported``, ``actors_seen``, and ``phase{phase=...}`` (1 for the published phase, 0 for
+    the others). Counters ``reports_accepted_total``, ``reports_duplicate_total``, ``reports_missing_total``
+    (sequence gaps), ``reports_rejected_total{reason=...}`` (every reason exported from 0) and
+    ``report_seconds_total`` count since this process started, as Prometheus expects; the run totals,
+    which survive a restart, are in ``BalancerService.stats()``.
+    """
 
     def __init__(self, registry: CollectorRegistry | None = None) -> None:
         self.registry = CollectorRegistry(auto_describe=True) if registry is None else registry

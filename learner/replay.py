@@ -1,15 +1,4 @@
-"""Replay buffer of agent AMP observations for the discriminator.
-
-Role in the data flow
----------------------
-After each rollout the learner hands the agent's (normalised) AMP observations
-to :class:`learner.amp.AMPDiscriminatorTrainer`, which trains the
-discriminator on a mix of the current batch and samples from this buffer (so
-the discriminator keeps penalising behaviour the policy has left behind) and
-then :meth:`ReplayBuffer.add` s the batch.  Fixed capacity ring buffer,
-numpy float32; sampling (uniform, with replacement, from the filled part) is
-deterministic given a seeded ``numpy.random.Generator`` or ``torch.Generator``.
-"""
+"""Replay buffer of agent AMP observations, so the discriminator keeps penalising behaviour the policy has left."""
 from __future__ import annotations
 
 import numpy as np

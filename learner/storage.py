@@ -1,29 +1,4 @@
-"""Rollout storage (T steps x N envs), GAE and the minibatch iterator.
-
-Role in the data flow
----------------------
-Rollout actors return, per step, ``obs`` (normalised with the broadcast stats),
-``actions``, ``log_probs`` and ``values`` from :meth:`nets.networks.ActorCritic.act`,
-the task reward, the style reward (discriminator snapshot) and the
-``terminated`` / ``truncated`` flags, plus ``V(final obs)`` for truncated steps
-and ``V(obs after the last step)``.  The learner fills :class:`RolloutStorage`
-(concatenating actors along the env axis), writes the combined reward
-``r_total = w_task * r_task + w_style * r_style`` (balancer weights) into
-``rewards``, calls :meth:`RolloutStorage.compute_returns` (GAE) and hands the
-flat :class:`RolloutBatch` to :meth:`learner.ppo.PPO.update`.
-
-Episode-end convention (gymnasium style) for :func:`compute_gae`
-----------------------------------------------------------------
-``next_values[t]`` is the value of the observation reached by step ``t``
-*before* any reset:
-
-* not done: ``V(s_{t+1})`` (``values[t + 1]``, or the bootstrap value after the last step),
-* truncated (time limit): ``V(final pre-reset obs)`` - the episode is cut, not over,
-* terminated: ignored - a terminal state gets no bootstrap.
-
-The advantage recursion is cut at every episode end (terminated *or*
-truncated), since ``s_{t+1}`` belongs to a new episode.
-"""
+"""Rollout storage (T steps x N envs), generalised advantage estimation and the minibatch iterator."""
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
@@ -40,6 +15,11 @@ def compute_gae(rewards, values, next_values, terminated, truncated, gamma: floa
 
     ``delta_t = r_t + gamma * (1 - term_t) * next_values_t - values_t``;
     ``A_t = delta_t + gamma * lam * (1 - (term_t | trunc_t)) * A_{t+1}``; ``returns = A + values``.
+
+    ``next_values[t]`` is the value of the observation step ``t`` reached, before any reset: ``V(s_{t+1})``
+    when the episode goes on, ``V(final obs)`` when it was truncated (cut by the time limit, not over);
+    ignored when it terminated (no bootstrap). The recursion is cut at every episode end, since
+    ``s_{t+1}`` then belongs to a new episode.
     Works on numpy arrays or torch tensors (result in the float dtype of ``rewards``).
     Returns ``(advantages, returns)``.
     """

@@ -1,20 +1,5 @@
-"""Running mean / variance normaliser for observations and AMP observations.
-
-Role in the data flow
----------------------
-* The learner owns the authoritative normalisers: it calls :meth:`RunningNormalizer.update`
-  on every batch of raw observations the actors send back, and broadcasts
-  :meth:`RunningNormalizer.state_dict` (plain numpy arrays + a float count,
-  msgpack friendly) together with the network weights.
-* Rollout actors load the broadcast statistics with :meth:`load_state_dict` and
-  call :meth:`normalize` before the policy and the discriminator snapshot; they
-  never update the statistics themselves, so every actor normalises with the
-  same numbers the learner trained with.
-
-Statistics are float64 and merged batch by batch with Chan et al.'s parallel
-update (the batch form of Welford), so the result equals the population
-mean / variance (``ddof=0``) of everything seen, in any batching.
-"""
+"""Running mean / variance normaliser (float64 statistics merged batch by batch, exact in any batching): the
+learner updates it and broadcasts its state; actors only apply it."""
 from __future__ import annotations
 
 from typing import Mapping

@@ -1,35 +1,4 @@
-"""The one msgpack codec for every message in the system.
-
-Where this sits in the data flow: rollout actors report raw |r| magnitudes
-(``reward_report``) -> balancer service -> weights broadcast (``weights``) to
-the learner and actors. Rollout batches and parameter broadcasts travel the
-same way. Every process encodes and decodes with a :class:`Codec`. The codec
-holds the :class:`MessageSchema` of each message kind it knows. The module is
-in the ``balancer`` package because that is the lowest layer both ``actors``
-and ``learner`` may import. It imports only msgpack, numpy and the stdlib, and
-it never uses pickle.
-
-Wire format, one msgpack map::
-
-    {"schema": SCHEMA_VERSION, "kind": <str>, "body": {<field>: <value>, ...}}
-
-Scalars are msgpack scalars. A numpy array is the map
-``{"dtype": "<f4", "shape": [T, N, 92], "data": <raw bytes>}``. The bytes are
-little-endian and C-contiguous. An ``ArrayMap`` field is a map name -> such
-an array map, and a ``StrFloatMap`` is a map str -> float.
-
-Both directions validate against the schema. ``encode`` refuses a bad payload,
-so a bad message is never sent. ``decode`` refuses anything that does not match
-exactly: it never returns a partial result. Every failure is a
-:class:`WireError` naming the kind and the field.
-
-Decoded arrays are **writable copies** (owning their memory), not read-only
-views of the message buffer. This is safe for in-place use and for
-``torch.from_numpy``, at the cost of one memcpy per array.
-
-The schemas of the balancer's messages, and a ``default_codec()`` factory
-holding them, are in :mod:`protocol.messages`.
-"""
+"""The one msgpack codec of the system: schema-checked encoding and decoding of every message, no pickle."""
 from __future__ import annotations
 
 import math
@@ -319,7 +288,16 @@ class MessageSchema:
 
 
 class Codec:
-    """Registry of message schemas; encodes and decodes messages of those kinds."""
+    """Registry of message schemas; encodes and decodes messages of those kinds.
+
+    Wire format, one msgpack map ``{"schema": SCHEMA_VERSION, "kind": <str>, "body": {<field>: <value>}}``.
+    Scalars are msgpack scalars; a numpy array is ``{"dtype": "<f4", "shape": [T, N, 92], "data": <raw
+    little-endian C-order bytes>}``; an ``ArrayMap`` field maps names to such arrays, a ``StrFloatMap``
+    str to float. ``encode`` refuses a bad payload, so a bad message is never sent; ``decode`` refuses
+    anything that does not match exactly and never returns a partial result. Every failure is a
+    :class:`WireError` naming the kind and the field. Decoded arrays are writable copies that own their
+    memory (safe for in-place use and ``torch.from_numpy``).
+    """
 
     def __init__(self, schemas: Any = ()) -> None:
         self._schemas: dict[str, MessageSchema] = {}

@@ -1,11 +1,5 @@
-"""Atomic, validated checkpoints of a training run (``DIR/checkpoints/step-XXXXXXX.pt``).
-
-Data flow: the trainer gathers every piece of state (networks, optimisers, normalisers, replay, the
-balancer service's state, the rollout actors' env and RNG states, counters) into one dict -> this
-module writes it to a temporary file, fsyncs, then renames it into place, so a crash mid-write never
-leaves a half checkpoint under a checkpoint's name, and an older good checkpoint is never replaced by
-a bad one. Loading uses ``torch.load(weights_only=True)`` (no arbitrary code) and checks the format.
-"""
+"""Atomic, validated checkpoints of a training run (``DIR/checkpoints/step-XXXXXXX.pt``), loaded with
+``torch.load(weights_only=True)``."""
 from __future__ import annotations
 
 import re

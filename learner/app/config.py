@@ -1,10 +1,5 @@
-"""The one configuration object of a training run, its presets, and its validation.
-
-Data flow: the CLI builds a :class:`TrainConfig` from a preset plus command-line overrides, validates
-it once here, and saves it as ``config.json`` in the run folder. Every other part receives its own
-section (``env`` for the rollout actors, ``balancer`` for the balancer service, ``ppo``/``amp`` for the
-learner) and never re-reads the command line.
-"""
+"""The one configuration object of a training run (dataclass sections), its presets and its validation;
+saved as ``config.json`` in every run folder."""
 from __future__ import annotations
 
 import json

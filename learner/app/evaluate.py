@@ -1,32 +1,5 @@
-"""Evaluation of a trained run: roll its policy out and score style, pose and task completion.
-
-Role in the data flow: training (``learner/trainer.py``) writes ``RUN/config.json``,
-``RUN/checkpoints/step-XXXXXXX.pt`` and ``RUN/metrics.jsonl`` -> :func:`evaluate_run` reads the config
-and the latest checkpoint, runs the policy in one :class:`actors.env.HumanoidEnv` built from the run's
-``EnvConfig`` and writes ``RUN/eval.json`` (``learner/plots.py`` draws the training curves from
-``metrics.jsonl``). :func:`evaluate_policy` is the lower level: it takes the objects (policy,
-normalisers, discriminator, env), so an untrained policy (:func:`untrained_policy`) can be scored as a
-baseline with the same code, e.g. under a trained run's discriminator (:func:`load_run`).
-
-Metrics (episodes run one after another in one env, seeded once with ``seed``):
-
-* ``disc_reward``: mean per-step style reward ``style_reward(D(amp_norm(amp_obs)), amp.form)`` of the
-  run's own discriminator over every simulated step (None without a discriminator);
-* ``pose_error`` (+ ``_position``, ``_rotation``, ``_joint``): mean over every simulated frame (the state
-  after each control step; the reset state itself, a clip frame, is not counted) of the
-  nearest-reference pose error of ``learner/pose_error.py`` against the env's motion clips;
-* ``task_completion``: ``targets_per_episode`` (mean targets reached per episode) and ``no_fall_share``
-  (share of episodes ending without a fall, i.e. by the time limit), also flattened to top-level keys;
-* ``fall_rate``: share of episodes that terminated (a fall, or a numerically unstable state: those are
-  also counted in ``unstable_episodes``), ``= 1 - no_fall_share``;
-* ``episode_length_mean`` (control steps), ``episode_return_mean`` (summed r_task) and
-  ``task_reward_mean`` (per step), ``steps`` (simulated steps in all), ``episodes``, ``seed``,
-  ``deterministic``, and for a run ``step`` / ``env_steps`` of the checkpoint and its file name.
-
-The policy acts on observations normalised with the checkpoint's observation normaliser; by default it
-takes the mean action (``deterministic=True``), otherwise it samples with a torch generator seeded
-with ``seed``.
-"""
+"""Evaluation of a trained run: roll its policy out and score style, pose error and task completion
+(``eval.json``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -149,7 +122,16 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     raw observation). ``discriminator`` None: ``disc_reward`` is None. ``pose_metric``: default one
     built on the env's motion clips. ``max_steps``: optional cap on the control steps of one episode
     (below the env's time limit; an episode cut by it counts as not fallen).
-    See the module docstring for the keys.
+
+    Returns (episodes run one after another in one env, seeded once with ``seed``):
+    ``disc_reward`` (mean per-step style reward of the discriminator, None without one); ``pose_error`` and
+    its ``_position`` / ``_rotation`` / ``_joint`` parts (mean over the states after each control step of
+    the nearest-reference pose error of ``motions.pose_error``); ``task_completion`` with
+    ``targets_per_episode`` and ``no_fall_share`` (also flattened to top-level keys); ``fall_rate`` (share
+    of episodes that terminated, numerically unstable ones also counted in ``unstable_episodes``);
+    ``episode_length_mean`` (control steps), ``episode_return_mean`` (summed r_task), ``task_reward_mean``,
+    ``steps``, ``episodes``, ``seed`` and ``deterministic`` (mean action, else sampled with a generator
+    seeded with ``seed``).
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

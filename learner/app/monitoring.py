@@ -1,10 +1,5 @@
-"""The learner's training metrics: one JSON line per step (``metrics.jsonl``) and a Prometheus endpoint.
-
-Data flow: the trainer hands each step's flat metrics dict to :class:`RunMetrics` -> appended to
-``DIR/metrics.jsonl`` (what users plot; flushed every line so a crash loses nothing written) and, when
-a metrics port is given, set on gauges of its own prometheus-client registry served at
-``http://HOST:PORT/metrics`` (the balancer service serves its own metrics next to it).
-"""
+"""The learner's training metrics: one JSON line per step in ``metrics.jsonl`` and, on request, a Prometheus
+endpoint on 127.0.0.1."""
 from __future__ import annotations
 
 import json

@@ -1,20 +1,4 @@
-"""Training curves of a run: one PNG drawn from its ``metrics.jsonl``.
-
-Role in the data flow: the trainer appends one JSON object per learner step to ``RUN/metrics.jsonl``
-(``learner/monitoring.py``; non-finite values are written as null) and checkpoints to
-``RUN/checkpoints/`` -> :func:`plot_curves` reads the metrics file (``learner/evaluate.py`` reads the
-checkpoints) and draws a grid of panels against the learner step:
-
-    rewards (task, style)            | balancer weights (w_task, w_style)
-    balancer moving averages (MAs)   | discriminator loss and accuracies (agent, demo)
-    episode length and fall rate     | PPO policy and value losses
-
-with dashed vertical lines at the phase boundaries of the phased schedule, ``warmup_end`` and
-``transition_end`` (fractions of ``total_steps``). Records where a value is null or missing are left
-out of that series (the line joins its neighbours; e.g. ``fall_rate`` is null in steps where no episode
-ended), never drawn as zeros; a positive value loss uses a log axis. The figure is rendered with matplotlib's Agg backend (no display needed) and saved atomically (temporary
-file, then rename), so a reader never sees half a PNG.
-"""
+"""Training curves of a run: one PNG of panels drawn from its ``metrics.jsonl``, phase boundaries marked."""
 from __future__ import annotations
 
 import json
