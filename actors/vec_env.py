@@ -30,7 +30,7 @@ import numpy as np
 
 import motions
 
-from .env import HumanoidBatch
+from .batch import HumanoidBatch
 from .env_config import EnvConfig
 
 

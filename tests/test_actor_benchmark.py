@@ -6,7 +6,7 @@ import pytest
 
 from benchmarks import actors as benchmark
 from benchmarks.physics import PhysicsReplay
-from actors.env import prepare_model
+from actors.sim_model import prepare_model
 from actors.env_config import EnvConfig
 from learner.app.config import preset_config
 

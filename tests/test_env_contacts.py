@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import motions
-from actors.env import HumanoidBatch
+from actors.batch import HumanoidBatch
 from actors.env_config import EnvConfig
 
 

@@ -8,7 +8,9 @@ import pytest
 import motions
 
 from actors import task
-from actors.env import HumanoidBatch, HumanoidEnv, _GeomTable
+from actors.batch import HumanoidBatch
+from actors.env import HumanoidEnv
+from actors.start_states import _GeomTable
 from actors.env_config import EnvConfig
 
 

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 import motions
-from actors.env import ActionMap, HumanoidEnv, prepare_model
+from actors.env import HumanoidEnv
+from actors.sim_model import ActionMap, prepare_model
 from actors.env_config import EnvConfig
 from actors.vec_env import VecHumanoidEnv
 
@@ -250,7 +251,7 @@ def test_every_start_state_is_clear_of_the_floor():
     """All precomputed starts (walk and run grids + default pose): lowest point at/above the margin; frames
     that were under it are lifted exactly onto it (run has frames up to ~7 cm under)."""
     import mujoco
-    from actors.env import HumanoidBatch
+    from actors.batch import HumanoidBatch
     b = HumanoidBatch(EnvConfig(motions=("walk", "run")), 1, seed=0)
     st, m = b.starts, b.model
     d = mujoco.MjData(m)

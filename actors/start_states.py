@@ -1,0 +1,116 @@
+"""Precomputed reset states: reference-clip frames on a time grid and the default standing pose, each
+lifted clear of the floor and with its AMP frame history, so that a reset is a few copies."""
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+import motions
+from motions.amp_obs import AmpObservation
+
+
+class _GeomTable:
+    """Vectorised lowest-point computation over the character's geoms (spheres, capsules, boxes exact)."""
+
+    def __init__(self, model: mujoco.MjModel):
+        self.ids = np.flatnonzero(model.geom_bodyid != 0)
+        n = self.ids.shape[0]
+        self.coef = np.zeros((n, 3))   # lowest z = centre z - |R[2, :]| . coef - const
+        self.const = np.zeros(n)
+        for row, g in enumerate(self.ids):
+            gtype, size = model.geom_type[g], model.geom_size[g]
+            if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+                self.const[row] = size[0]
+            elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                self.coef[row, 2] = size[1]
+                self.const[row] = size[0]
+            elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
+                self.coef[row] = size
+            else:
+                self.const[row] = model.geom_rbound[g]
+
+    def lowest(self, data: mujoco.MjData) -> float:
+        """Lowest world z of any character geom (kinematics must be current)."""
+        rz = data.geom_xmat[self.ids, 6:9]
+        return float(np.min(data.geom_xpos[self.ids, 2] - np.sum(np.abs(rz) * self.coef, axis=1) - self.const))
+
+
+class StartStates:
+    """Reset states: reference-clip frames on a ``grid_hz`` time grid plus the default standing pose.
+
+    Each entry holds qpos (lifted so the lowest geom point is at least ``lift_margin`` above the floor;
+    reference frames are only ever lifted, the default pose is also lowered onto the floor), qvel and
+    the AMP frame history (K frames one control step apart, oldest first, the last one the entry's
+    own state; the older frames come from the clip at t - k * dt with the same lift, the default pose
+    repeats its frame). Precomputing keeps a reset to a few array copies and one forward pass.
+    """
+
+    def __init__(self, model: mujoco.MjModel, library: motions.MotionLibrary, amp: AmpObservation,
+                 control_dt: float, lift_margin: float, grid_hz: int):
+        self.model, self.library, self.amp = model, library, amp
+        self.control_dt, self.lift_margin = float(control_dt), float(lift_margin)
+        self._geoms = _GeomTable(model)
+        self._data = mujoco.MjData(model)
+        qpos, qvel, history, clip_ids, times, starts, counts = [], [], [], [], [], [], []
+        total = 0
+        for c, clip in enumerate(library.clips):
+            m = max(1, math.ceil(clip.duration * grid_hz - 1e-9))
+            grid = np.arange(m if clip.loop else m + 1) * (clip.duration / m)  # a loop's end = its start
+            q, v, h = self.reference(c, grid)
+            qpos.append(q), qvel.append(v), history.append(h)
+            clip_ids.append(np.full(grid.size, c)), times.append(grid)
+            starts.append(total), counts.append(grid.size)
+            total += grid.size
+        q, v, h = self.default_pose()
+        qpos.append(q), qvel.append(v), history.append(h), clip_ids.append([-1]), times.append([0.0])
+        self.qpos = np.concatenate(qpos)
+        self.qvel = np.concatenate(qvel)
+        self.history = np.concatenate(history)
+        self.clip_id = np.concatenate(clip_ids).astype(np.int64)
+        self.time = np.concatenate(times)
+        self.clip_start = np.array(starts, dtype=np.int64)
+        self.clip_count = np.array(counts, dtype=np.int64)
+        self.default_entry = total
+        self.cum_weights = np.cumsum(library.weights)
+
+    def lowest(self, qpos: np.ndarray) -> float:
+        d = self._data
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, d)
+        return self._geoms.lowest(d)
+
+    def reference(self, clip_id: int, times: np.ndarray):
+        """(qpos (S, nq), qvel (S, nv), history (S, K, F)) of clip ``clip_id`` at ``times`` (exact)."""
+        times = np.asarray(times, dtype=np.float64).reshape(-1)
+        k = self.amp.num_frames
+        frame_times = (times[:, None] - self.control_dt * np.arange(k - 1, -1, -1)[None, :]).reshape(-1)
+        qpos, qvel = self.library.states(np.full(frame_times.size, clip_id), frame_times)
+        qpos = qpos.reshape(times.size, k, -1)
+        for s in range(times.size):
+            qpos[s, :, 2] += max(0.0, self.lift_margin - self.lowest(qpos[s, -1]))
+        qpos = qpos.reshape(frame_times.size, -1)
+        history = self.amp.features_batch(qpos, qvel, self._data).reshape(times.size, k, -1)
+        return qpos[k - 1::k].copy(), qvel[k - 1::k].copy(), history
+
+    def default_pose(self):
+        """The model's qpos0 (joint angles 0: standing, arms down) at the origin, feet on the floor."""
+        qpos = self.model.qpos0.copy()
+        qpos[0:2] = 0.0
+        qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+        qpos[2] += self.lift_margin - self.lowest(qpos)
+        return self.explicit(qpos, np.zeros(self.model.nv))
+
+    def explicit(self, qpos: np.ndarray, qvel: np.ndarray):
+        """An entry for a given state, as is (no lift), its frame repeated as history."""
+        qpos = np.asarray(qpos, dtype=np.float64).reshape(1, -1)
+        qvel = np.asarray(qvel, dtype=np.float64).reshape(1, -1)
+        frame = self.amp.features_batch(qpos, qvel, self._data)
+        return qpos, qvel, np.repeat(frame[:, None, :], self.amp.num_frames, axis=1)
+
+    def choose(self, u_clip: np.ndarray, u_time: np.ndarray) -> np.ndarray:
+        """Reference entries for uniforms in [0, 1): clip by library weight, grid time uniform."""
+        clip = np.minimum(np.searchsorted(self.cum_weights, u_clip, side="right"), self.clip_count.size - 1)
+        offset = np.minimum((u_time * self.clip_count[clip]).astype(np.int64), self.clip_count[clip] - 1)
+        return self.clip_start[clip] + offset
