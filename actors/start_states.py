@@ -11,32 +11,6 @@ import motions
 from motions.amp_obs import AmpObservation
 
 
-class _GeomTable:
-    """Vectorised lowest-point computation over the character's geoms (spheres, capsules, boxes exact)."""
-
-    def __init__(self, model: mujoco.MjModel):
-        self.ids = np.flatnonzero(model.geom_bodyid != 0)
-        n = self.ids.shape[0]
-        self.coef = np.zeros((n, 3))   # lowest z = centre z - |R[2, :]| . coef - const
-        self.const = np.zeros(n)
-        for row, g in enumerate(self.ids):
-            gtype, size = model.geom_type[g], model.geom_size[g]
-            if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
-                self.const[row] = size[0]
-            elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
-                self.coef[row, 2] = size[1]
-                self.const[row] = size[0]
-            elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
-                self.coef[row] = size
-            else:
-                self.const[row] = model.geom_rbound[g]
-
-    def lowest(self, data: mujoco.MjData) -> float:
-        """Lowest world z of any character geom (kinematics must be current)."""
-        rz = data.geom_xmat[self.ids, 6:9]
-        return float(np.min(data.geom_xpos[self.ids, 2] - np.sum(np.abs(rz) * self.coef, axis=1) - self.const))
-
-
 class StartStates:
     """Reset states: reference-clip frames on a ``grid_hz`` time grid plus the default standing pose.
 
@@ -51,7 +25,7 @@ class StartStates:
                  control_dt: float, lift_margin: float, grid_hz: int):
         self.model, self.library, self.amp = model, library, amp
         self.control_dt, self.lift_margin = float(control_dt), float(lift_margin)
-        self._geoms = _GeomTable(model)
+        self._lowest = motions.LowestGeomHeight(model)
         self._data = mujoco.MjData(model)
         qpos, qvel, history, clip_ids, times, starts, counts = [], [], [], [], [], [], []
         total = 0
@@ -79,7 +53,7 @@ class StartStates:
         d = self._data
         d.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, d)
-        return self._geoms.lowest(d)
+        return self._lowest(d)
 
     def reference(self, clip_id: int, times: np.ndarray):
         """(qpos (S, nq), qvel (S, nv), history (S, K, F)) of clip ``clip_id`` at ``times`` (exact)."""

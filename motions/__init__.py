@@ -9,7 +9,7 @@ from .amp_obs import KEY_BODIES, AmpObservation, compute_amp_features
 from .clip import CLIP_NAMES, MotionClip, load_clip, summarise_clips
 from .errors import MotionError
 from .library import MotionLibrary
-from .model import MODEL_PATH, load_model, lowest_geom_height
+from .model import MODEL_PATH, LowestGeomHeight, load_model, lowest_geom_height
 
 __all__ = [
     "MODEL_PATH",
@@ -23,5 +23,6 @@ __all__ = [
     "load_clip",
     "summarise_clips",
     "load_model",
+    "LowestGeomHeight",
     "lowest_geom_height",
 ]

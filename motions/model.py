@@ -1,8 +1,5 @@
-"""The shipped humanoid MJCF: where it is, how to load it, and small queries on a loaded model.
-
-The clip conversion maps DeepMimic joints onto this model's joints by name, the AMP features read its
-bodies by name, and the environment (elsewhere in the project) simulates it.
-"""
+"""The shipped humanoid MJCF: where it is, how to load it, and small queries on a loaded model (body ids,
+the lowest geom point)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -30,27 +27,36 @@ def body_id(model: mujoco.MjModel, name: str) -> int:
     return int(idx)
 
 
-def lowest_geom_height(model: mujoco.MjModel, data: mujoco.MjData) -> float:
-    """Lowest world z over the character's geoms (not the world's, e.g. the floor) after kinematics.
+class LowestGeomHeight:
+    """Lowest world z over the character's geoms (not the world's, e.g. the floor), for one model.
 
-    Exact for spheres, capsules and boxes; other shapes use their bounding sphere. The environment can
-    lift a reference pose by ``-min(0, lowest_geom_height(...))`` so no geom starts under the floor.
+    Exact for spheres, capsules and boxes; other shapes use their bounding sphere. Vectorised over the
+    geoms: the per-geom terms are tabled at construction.
     """
-    lowest = np.inf
-    for g in range(model.ngeom):
-        if model.geom_bodyid[g] == 0:
-            continue
-        centre_z = data.geom_xpos[g, 2]
-        rot_z = data.geom_xmat[g].reshape(3, 3)[2]  # z components of the geom's local axes in world
-        size = model.geom_size[g]
-        gtype = model.geom_type[g]
-        if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
-            z = centre_z - size[0]
-        elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            z = centre_z - abs(rot_z[2]) * size[1] - size[0]
-        elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
-            z = centre_z - np.abs(rot_z) @ size
-        else:
-            z = centre_z - model.geom_rbound[g]
-        lowest = min(lowest, float(z))
-    return lowest
+
+    def __init__(self, model: mujoco.MjModel):
+        self.ids = np.flatnonzero(model.geom_bodyid != 0)
+        n = self.ids.shape[0]
+        self.coef = np.zeros((n, 3))   # lowest z = centre z - |R[2, :]| . coef - const
+        self.const = np.zeros(n)
+        for row, g in enumerate(self.ids):
+            gtype, size = model.geom_type[g], model.geom_size[g]
+            if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+                self.const[row] = size[0]
+            elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                self.coef[row, 2] = size[1]
+                self.const[row] = size[0]
+            elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
+                self.coef[row] = size
+            else:
+                self.const[row] = model.geom_rbound[g]
+
+    def __call__(self, data: mujoco.MjData) -> float:
+        """The lowest z of ``data``'s geoms (kinematics must be current)."""
+        rz = data.geom_xmat[self.ids, 6:9]  # z components of each geom's local axes in world
+        return float(np.min(data.geom_xpos[self.ids, 2] - np.sum(np.abs(rz) * self.coef, axis=1) - self.const))
+
+
+def lowest_geom_height(model: mujoco.MjModel, data: mujoco.MjData) -> float:
+    """:class:`LowestGeomHeight` of ``model`` applied to ``data`` once (after kinematics)."""
+    return LowestGeomHeight(model)(data)

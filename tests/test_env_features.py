@@ -1,16 +1,12 @@
 """The env's per-step AMP features (motions.amp_obs.features_from_kinematics, batched over the envs and
-written into the history in place) = motions' single-state features of each MjData, bit for bit; and the
-reset lift helper = motions.lowest_geom_height."""
-import mujoco
+written into the history in place) = motions' single-state features of each MjData, bit for bit."""
 import numpy as np
-import pytest
 
 import motions
 
 from actors import task
 from actors.batch import HumanoidBatch
 from actors.env import HumanoidEnv
-from actors.start_states import _GeomTable
 from actors.env_config import EnvConfig
 
 
@@ -45,18 +41,3 @@ def test_batched_env_features_equal_single_state_features():
         done = np.flatnonzero(terminated | truncated)
         if done.size:
             batch.reset_envs(done)
-
-
-def test_lowest_point_matches_motions():
-    m = motions.load_model()
-    d = mujoco.MjData(m)
-    table = _GeomTable(m)
-    lib = motions.MotionLibrary(["walk", "run"], model=m)
-    rng = np.random.default_rng(0)
-    qpos, _ = lib.sample_state(rng, 20)
-    for q in qpos:
-        d.qpos[:] = q
-        d.qpos[3:7] = rng.normal(size=4)  # arbitrary orientations too
-        d.qpos[3:7] /= np.linalg.norm(d.qpos[3:7])
-        mujoco.mj_kinematics(m, d)
-        assert table.lowest(d) == pytest.approx(motions.lowest_geom_height(m, d), abs=1e-12)

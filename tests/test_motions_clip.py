@@ -335,6 +335,42 @@ def test_lowest_geom_height_matches_floor_contacts(model, clips):
     assert min(lows) == pytest.approx(-0.068, abs=0.005)
 
 
+def _lowest_geom_height_per_geom(model, data):
+    """The lowest character-geom point, one geom at a time (spheres, capsules, boxes exact)."""
+    lowest = np.inf
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] == 0:
+            continue
+        centre_z, rot_z, size = data.geom_xpos[g, 2], data.geom_xmat[g].reshape(3, 3)[2], model.geom_size[g]
+        gtype = model.geom_type[g]
+        if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+            z = centre_z - size[0]
+        elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            z = centre_z - abs(rot_z[2]) * size[1] - size[0]
+        elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
+            z = centre_z - np.abs(rot_z) @ size
+        else:
+            z = centre_z - model.geom_rbound[g]
+        lowest = min(lowest, float(z))
+    return lowest
+
+
+def test_lowest_geom_height_table_matches_the_per_geom_formula(model):
+    """The tabled, vectorised lowest point (LowestGeomHeight, the env's reset lift) = the per-geom formula."""
+    d = mujoco.MjData(model)
+    table = motions.LowestGeomHeight(model)
+    lib = motions.MotionLibrary(["walk", "run"], model=model)
+    rng = np.random.default_rng(0)
+    qpos, _ = lib.sample_state(rng, 20)
+    for q in qpos:
+        d.qpos[:] = q
+        d.qpos[3:7] = rng.normal(size=4)  # arbitrary orientations too
+        d.qpos[3:7] /= np.linalg.norm(d.qpos[3:7])
+        mujoco.mj_kinematics(model, d)
+        assert table(d) == pytest.approx(_lowest_geom_height_per_geom(model, d), abs=1e-12)
+        assert motions.lowest_geom_height(model, d) == table(d)
+
+
 def test_hip_flexed_past_90_degrees_uses_the_matching_euler_solution(tmp_path, model):
     """Principal XYZ angles keep |y| <= 90 deg; a 120-degree hip flexion needs the other solution."""
     doc = _walk_doc()
