@@ -28,7 +28,6 @@ character geom other than the feet (FloorContacts), or a non-finite / exploding 
 """
 from __future__ import annotations
 
-import bisect
 import math
 import time
 from typing import Any
@@ -85,7 +84,6 @@ class HumanoidBatch:
                                   config.rsi_grid_hz)
         self.floor_contacts = FloorContacts(m, fall_geom_mask(m))
         self._clip_speed = [float(self.library.target_speed(c)) for c in range(self.library.num_clips)]
-        self._cum_weights = np.cumsum(self.library.weights).tolist()
 
         self.frame_size = self.amp.frame_size
         self.observation_size = self.frame_size + task.TASK_OBS_SIZE
@@ -154,12 +152,10 @@ class HumanoidBatch:
     def _start_from_uniforms(self, u: np.ndarray):
         """(qpos, qvel, history, clip_id, time, default?, yaw) of a random start (scalar code: fast)."""
         st = self.starts
-        clip = min(bisect.bisect_right(self._cum_weights, u[0]), self.library.num_clips - 1)
+        clip, e = st.choose(u[0], u[1])
         if u[2] < self.config.default_pose_share:
             e = st.default_entry
             return st.qpos[e], st.qvel[e], st.history[e], clip, 0.0, True, np.pi * (2.0 * u[3] - 1.0)
-        count = int(st.clip_count[clip])
-        e = int(st.clip_start[clip]) + min(int(u[1] * count), count - 1)
         return st.qpos[e], st.qvel[e], st.history[e], clip, float(st.time[e]), False, 0.0
 
     def _start_from_options(self, u: np.ndarray, options: dict[str, Any]):

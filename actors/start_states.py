@@ -2,6 +2,7 @@
 lifted clear of the floor and with its AMP frame history, so that a reset is a few copies."""
 from __future__ import annotations
 
+import bisect
 import math
 
 import mujoco
@@ -47,7 +48,8 @@ class StartStates:
         self.clip_start = np.array(starts, dtype=np.int64)
         self.clip_count = np.array(counts, dtype=np.int64)
         self.default_entry = total
-        self.cum_weights = np.cumsum(library.weights)
+        self._cum_weights = np.cumsum(library.weights).tolist()
+        self._clip_start, self._clip_count = self.clip_start.tolist(), self.clip_count.tolist()
 
     def lowest(self, qpos: np.ndarray) -> float:
         d = self._data
@@ -83,8 +85,9 @@ class StartStates:
         frame = self.amp.features_batch(qpos, qvel, self._data)
         return qpos, qvel, np.repeat(frame[:, None, :], self.amp.num_frames, axis=1)
 
-    def choose(self, u_clip: np.ndarray, u_time: np.ndarray) -> np.ndarray:
-        """Reference entries for uniforms in [0, 1): clip by library weight, grid time uniform."""
-        clip = np.minimum(np.searchsorted(self.cum_weights, u_clip, side="right"), self.clip_count.size - 1)
-        offset = np.minimum((u_time * self.clip_count[clip]).astype(np.int64), self.clip_count[clip] - 1)
-        return self.clip_start[clip] + offset
+    def choose(self, u_clip: float, u_time: float) -> tuple[int, int]:
+        """(clip, entry) of a reference start for uniforms in [0, 1): clip by library weight, grid time
+        uniform (plain floats and bisect: resets come one or two at a time)."""
+        clip = min(bisect.bisect_right(self._cum_weights, u_clip), len(self._clip_count) - 1)
+        count = self._clip_count[clip]
+        return clip, self._clip_start[clip] + min(int(u_time * count), count - 1)

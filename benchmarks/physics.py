@@ -106,7 +106,7 @@ class _RawPhysics:
         if u[2] < self.batch.config.default_pose_share:
             e = st.default_entry
         else:
-            e = int(st.choose(np.array([u[0]]), np.array([u[1]]))[0])
+            _, e = st.choose(u[0], u[1])
         mujoco.mj_resetData(self.model, d)
         d.qpos[:] = st.qpos[e]
         d.qvel[:] = st.qvel[e]
