@@ -37,7 +37,7 @@ import mujoco.batch
 import numpy as np
 
 import motions
-from motions.amp_obs import AmpObservation, features_from_kinematics
+from motions.amp_obs import AmpObservation, features_from_kinematics, root_heading
 
 from . import task
 from .contacts import FloorContacts, fall_geom_mask
@@ -230,8 +230,7 @@ class HumanoidBatch:
         """Per-env rest of a reset: first target, counters, observations (row-wise, in plain floats where
         it helps: resets come one or two at a time, where batched numpy would cost more than it saves)."""
         cfg = self.config
-        rot = self.xmat[i, self.root_id]
-        heading = math.atan2(rot[3], rot[0]) if math.hypot(rot[3], rot[0]) >= 1e-9 else 0.0  # as the features
+        heading = root_heading(self.xmat[i, self.root_id])
         x, y = float(self.qpos[i, 0]), float(self.qpos[i, 1])
         if target_xy is None:
             tx, ty = task.place_target_scalar(x, y, heading, float(u_distance), float(u_angle),

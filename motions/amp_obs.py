@@ -23,6 +23,8 @@ observation is ``num_frames`` frames, oldest first, concatenated.
 """
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -30,6 +32,18 @@ from .model import ROOT_BODY, body_id
 
 #: Bodies whose positions (relative to the root) enter the AMP observation, in this order.
 KEY_BODIES = ("right_hand", "left_hand", "right_foot", "left_foot", "head")
+
+#: Where the root x axis's horizontal part is shorter than this (the axis points straight up or down),
+#: the heading is undefined and taken as 0.
+HEADING_EPS = 1e-9
+
+
+def root_heading(root_xmat) -> float:
+    """The heading (radians) of one root orientation, MuJoCo's row-major ``xmat`` (9,), in plain floats:
+    the yaw of the root x axis, 0 where undefined (the rule of :func:`features_from_kinematics`, which
+    uses the cosine and sine of the same angle)."""
+    hx, hy = root_xmat[0], root_xmat[3]
+    return math.atan2(hy, hx) if math.hypot(hy, hx) >= HEADING_EPS else 0.0
 
 
 def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: np.ndarray,
@@ -55,10 +69,10 @@ def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: n
         raise ValueError(f"out has shape {out.shape}, the features need {(n, width)}")
     hx, hy = root_rot[:, 0, 0], root_rot[:, 1, 0]
     norm = np.hypot(hx, hy)
-    if n and norm.min() >= 1e-9:  # heading defined everywhere (the usual case); same numbers as below
+    if n and norm.min() >= HEADING_EPS:  # heading defined everywhere (the usual case); same numbers as below
         c, s = (hx / norm)[:, None], (hy / norm)[:, None]
     else:  # the root x axis points straight up or down somewhere (or NaN): heading 0 there
-        degenerate = norm < 1e-9
+        degenerate = norm < HEADING_EPS
         safe = np.where(degenerate, 1.0, norm)
         c = np.where(degenerate, 1.0, hx / safe)[:, None]
         s = np.where(degenerate, 0.0, hy / safe)[:, None]

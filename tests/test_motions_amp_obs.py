@@ -7,7 +7,7 @@ import pytest
 
 from motions import (CLIP_NAMES, KEY_BODIES, AmpObservation, MotionLibrary, compute_amp_features,
                      load_clip, load_model)
-from motions.amp_obs import features_from_kinematics
+from motions.amp_obs import features_from_kinematics, root_heading
 from motions.rotations import quat_from_axis_angle, quat_mul, quat_rotate, quat_to_mat, yaw_quat
 
 
@@ -137,6 +137,19 @@ def test_features_from_kinematics_nan_state_stays_nan():
     got = features_from_kinematics(*args)
     np.testing.assert_array_equal(got, _reference_features(*args)[0])  # NaN positions compare equal
     assert np.isnan(got[1, 1:7]).all() and np.isfinite(got[[0, 2]]).all()  # no silent heading 0
+
+
+@pytest.mark.parametrize("degenerate", [False, True])
+def test_root_heading_is_the_angle_of_the_features_heading(degenerate):
+    """The scalar heading (the env's resets) and the features' cos/sin heading follow one rule."""
+    args = _random_kinematics(np.random.default_rng(9), 8, degenerate)
+    _, c, s = features_from_kinematics(*args, return_heading=True)
+    for i in range(8):
+        heading = root_heading(args[1][i].reshape(9))
+        assert isinstance(heading, float)
+        assert heading == pytest.approx(math.atan2(s[i], c[i]), abs=1e-12)
+    if degenerate:
+        assert root_heading(args[1][0].reshape(9)) == 0.0 and root_heading(args[1][2].reshape(9)) == 0.0
 
 
 def _yaw_and_shift(qpos, qvel, yaw, shift):
