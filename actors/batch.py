@@ -38,6 +38,7 @@ import numpy as np
 
 import motions
 from motions.amp_obs import AmpObservation, features_from_kinematics, root_heading
+from motions.rotations import to_heading_frame
 
 from . import task
 from .contacts import FloorContacts, fall_geom_mask
@@ -308,7 +309,7 @@ class HumanoidBatch:
                                                   cfg.target_distance, cfg.target_angle)
 
         self.obs[:, :self.frame_size] = history[:, -1]
-        self.obs[:, self.frame_size:] = task.rotate_to_heading(self.targets - root_xy, cos_h, sin_h)
+        self.obs[:, self.frame_size:] = to_heading_frame(self.targets - root_xy, cos_h, sin_h)
         return reward, terminated, truncated, reached, unstable
 
     @property

@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from motions.rotations import to_heading_frame
+
 #: Size of the task observation: the target's (x, y) in the character's heading frame.
 TASK_OBS_SIZE = 2
 
@@ -84,7 +86,7 @@ def place_target_scalar(root_x: float, root_y: float, heading: float, u_distance
 
 
 def heading_frame_scalar(dx: float, dy: float, heading: float) -> tuple[float, float]:
-    """rotate_to_heading for one vector in plain floats."""
+    """motions.rotations.to_heading_frame for one (dx, dy) in plain floats."""
     c, s = math.cos(heading), math.sin(heading)
     return c * dx + s * dy, c * dy - s * dx
 
@@ -99,13 +101,4 @@ def sample_target(rng: np.random.Generator, root_xy, heading: float,
 def target_in_heading_frame(root_xy, heading, target_xy) -> np.ndarray:
     """The target relative to the root, rotated by -heading (x forward, y left), shape (..., 2)."""
     delta = np.asarray(target_xy, dtype=float) - np.asarray(root_xy, dtype=float)
-    return rotate_to_heading(delta, np.cos(heading), np.sin(heading))
-
-
-def rotate_to_heading(delta_xy, cos_heading, sin_heading) -> np.ndarray:
-    """World horizontal vectors (..., 2) expressed in the heading frame given cos/sin of the heading."""
-    delta_xy = np.asarray(delta_xy, dtype=float)
-    out = np.empty(delta_xy.shape)
-    out[..., 0] = cos_heading * delta_xy[..., 0] + sin_heading * delta_xy[..., 1]
-    out[..., 1] = cos_heading * delta_xy[..., 1] - sin_heading * delta_xy[..., 0]
-    return out
+    return to_heading_frame(delta, np.cos(heading), np.sin(heading))

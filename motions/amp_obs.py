@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from .model import ROOT_BODY, body_id
+from .rotations import to_heading_frame
 
 #: Bodies whose positions (relative to the root) enter the AMP observation, in this order.
 KEY_BODIES = ("right_hand", "left_hand", "right_foot", "left_foot", "head")
@@ -85,12 +86,7 @@ def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: n
     w = qvel[:, 3:6]
     vec[:, 3] = root_rot[:, :, 0] * w[:, 0:1] + root_rot[:, :, 1] * w[:, 1:2] + root_rot[:, :, 2] * w[:, 2:3]
     np.subtract(key_pos, root_pos[:, None, :], out=vec[:, 4:])
-    x, y = vec[..., 0], vec[..., 1]
-    turned = np.empty_like(vec)  # rotated by -heading about z
-    turned[..., 0] = c * x + s * y
-    turned[..., 1] = -s * x + c * y
-    turned[..., 2] = vec[..., 2]
-    turned = turned.reshape(n, 3 * (4 + k))
+    turned = to_heading_frame(vec, c, s).reshape(n, 3 * (4 + k))
     out[:, 0] = root_pos[:, 2]
     out[:, 1:13] = turned[:, :12]
     out[:, 13:13 + nj] = qpos[:, 7:]

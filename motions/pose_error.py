@@ -43,7 +43,7 @@ import numpy as np
 
 from motions import MotionClip, load_model
 from motions.model import ROOT_BODY, body_id
-from motions.rotations import heading_angle, quat_conj, quat_mul, yaw_quat
+from motions.rotations import heading_angle, quat_conj, quat_mul, to_heading_frame, yaw_quat
 
 #: Weights of the total pose error (position, rotation, joint), from the seed paper.
 POSITION_WEIGHT = 0.1
@@ -163,10 +163,8 @@ class PoseErrorMetric:
         """Features from root origin (N, 3), root quaternion (N, 4), body origins (N, B, 3), hinges (N, J)."""
         root_quat = root_quat / np.linalg.norm(root_quat, axis=-1, keepdims=True)
         heading = heading_angle(root_quat)
-        c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-        rel = body_pos - root_pos[:, None, :]
-        x, y = rel[..., 0], rel[..., 1]
-        positions = np.stack([c * x + s * y, -s * x + c * y, rel[..., 2]], axis=-1)
+        positions = to_heading_frame(body_pos - root_pos[:, None, :], np.cos(heading)[:, None],
+                                     np.sin(heading)[:, None])
         local = quat_mul(quat_conj(yaw_quat(heading)), root_quat)
         local = np.where(local[:, :1] < 0.0, -local, local)
         return PoseFeatures(positions=positions, root_rotation=local,

@@ -109,6 +109,23 @@ def heading_angle(q: np.ndarray) -> np.ndarray:
     return np.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
 
 
+def to_heading_frame(vec: np.ndarray, cos_heading, sin_heading, out: np.ndarray | None = None) -> np.ndarray:
+    """World vectors (..., 2) or (..., 3) in the heading frame: turned by -heading about +z (z unchanged).
+
+    ``cos_heading`` / ``sin_heading`` broadcast against ``vec[..., 0]``; ``out`` (the shape of ``vec``,
+    may be a view, not overlapping ``vec``) receives the result if given.
+    """
+    vec = np.asarray(vec, dtype=float)
+    if out is None:
+        out = np.empty(vec.shape)
+    x, y = vec[..., 0], vec[..., 1]
+    out[..., 0] = cos_heading * x + sin_heading * y
+    out[..., 1] = cos_heading * y - sin_heading * x
+    if vec.shape[-1] == 3:
+        out[..., 2] = vec[..., 2]
+    return out
+
+
 def yaw_quat(angle: np.ndarray) -> np.ndarray:
     """Rotation(s) by ``angle`` about world +z."""
     return quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), angle)

@@ -3,8 +3,8 @@ written into the history in place) = motions' single-state features of each MjDa
 import numpy as np
 
 import motions
+from motions.rotations import to_heading_frame
 
-from actors import task
 from actors.batch import HumanoidBatch
 from actors.env import HumanoidEnv
 from actors.env_config import EnvConfig
@@ -36,7 +36,7 @@ def test_batched_env_features_equal_single_state_features():
             np.testing.assert_array_equal(batch.obs[i, :batch.frame_size], frame.astype(batch.obs.dtype))
             rot = d.xmat[amp.root_id].reshape(3, 3)
             heading = np.arctan2(rot[1, 0], rot[0, 0])
-            expected = task.rotate_to_heading(batch.targets[i] - d.qpos[:2], np.cos(heading), np.sin(heading))
+            expected = to_heading_frame(batch.targets[i] - d.qpos[:2], np.cos(heading), np.sin(heading))
             np.testing.assert_allclose(batch.obs[i, batch.frame_size:], expected, atol=1e-9)
         done = np.flatnonzero(terminated | truncated)
         if done.size:

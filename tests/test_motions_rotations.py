@@ -55,3 +55,16 @@ def test_y_up_to_z_up():
                                rot.quat_rotate(rot.y_up_to_z_up_quat(q), rot.y_up_to_z_up_vec(v)), atol=1e-12)
     yaw = rot.heading_angle(rot.yaw_quat(np.array([0.3, -2.0, 3.0])))
     np.testing.assert_allclose(yaw, [0.3, -2.0, 3.0], atol=1e-12)
+
+
+def test_to_heading_frame_undoes_the_heading():
+    heading = np.random.default_rng(9).uniform(-np.pi, np.pi, size=6)
+    v = np.random.default_rng(10).normal(size=(6, 3))
+    turned = rot.quat_rotate(rot.yaw_quat(heading), v)  # v seen from a frame turned by the heading
+    c, s = np.cos(heading), np.sin(heading)
+    np.testing.assert_allclose(rot.to_heading_frame(turned, c, s), v, atol=1e-12)
+    np.testing.assert_allclose(rot.to_heading_frame(turned[:, :2], c, s), v[:, :2], atol=1e-12)
+    out = np.full((6, 2, 3), np.nan)
+    result = rot.to_heading_frame(turned, c, s, out=out[:, 1])
+    assert np.shares_memory(result, out) and np.isnan(out[:, 0]).all()
+    np.testing.assert_array_equal(out[:, 1], rot.to_heading_frame(turned, c, s))
