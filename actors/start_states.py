@@ -61,7 +61,7 @@ class StartStates:
         """(qpos (S, nq), qvel (S, nv), history (S, K, F)) of clip ``clip_id`` at ``times`` (exact)."""
         times = np.asarray(times, dtype=np.float64).reshape(-1)
         k = self.amp.num_frames
-        frame_times = (times[:, None] - self.control_dt * np.arange(k - 1, -1, -1)[None, :]).reshape(-1)
+        frame_times = self.amp.frame_times(times, self.control_dt).reshape(-1)
         qpos, qvel = self.library.states(np.full(frame_times.size, clip_id), frame_times)
         qpos = qpos.reshape(times.size, k, -1)
         for s in range(times.size):

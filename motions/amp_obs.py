@@ -124,6 +124,11 @@ class AmpObservation:
         self.frame_size = start
         self.size = self.frame_size * self.num_frames
 
+    def frame_times(self, times: np.ndarray, dt: float) -> np.ndarray:
+        """(S, num_frames) times of the stacked frames that end at each of ``times`` (S,), ``dt`` apart,
+        oldest first."""
+        return np.asarray(times, dtype=np.float64).reshape(-1)[:, None] - dt * np.arange(self.num_frames - 1, -1, -1)
+
     def frame_features(self, data: mujoco.MjData) -> np.ndarray:
         """Features (frame_size,) float64 of ``data``, on which mj_kinematics or mj_forward has run."""
         return features_from_kinematics(

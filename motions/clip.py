@@ -145,6 +145,16 @@ class MotionClip:
         return cls(name=name, path=path, frame_dt=float(frame_dt), loop=bool(loop), qpos=qpos,
                    qvel=qvel, root_drift=drift, max_clamp=float(max_clamp), _free_adr=(pa, va))
 
+    def grid(self, per_frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, qpos, qvel) on a grid of ``per_frame`` points per frame interval, from frame 0 to the last
+        frame: ``(num_frames - 1) * per_frame + 1`` states, every frame among them. The last point is the
+        last frame itself (a looping clip's ``sample(duration)`` is the next cycle's frame 0, which need
+        not match it: the clips' seams are not seamless)."""
+        times = np.arange((self.num_frames - 1) * per_frame + 1) * (self.frame_dt / per_frame)
+        qpos, qvel = self.sample_batch(times)
+        qpos[-1], qvel[-1] = self.qpos[-1], self.qvel[-1]
+        return times, qpos, qvel
+
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(qpos, qvel) at time t (seconds); see sample_batch."""
         qpos, qvel = self.sample_batch(np.array([float(t)]))

@@ -52,23 +52,17 @@ class MotionLibrary:
 
         self._durations = np.array([c.duration for c in self.clips])
         self._loop = np.array([c.loop for c in self.clips])
-        # Offsets of the K stacked frames relative to the sampled time, oldest first.
-        self._frame_offsets = -self.amp_dt * np.arange(self.amp.num_frames - 1, -1, -1)
         data = mujoco.MjData(self.model)
         tables, starts, steps, counts = [], [], [], []
         start = 0
         for c in self.clips:
             per_frame = max(1, math.ceil(c.frame_dt * self.grid_substeps / self.amp_dt - 1e-9))
-            m = (c.num_frames - 1) * per_frame
-            qpos, qvel = c.sample_batch(np.arange(m + 1) * (c.frame_dt / per_frame))
-            # The last point is the last frame itself; a looping clip's sample(duration) is already the
-            # next cycle's frame 0, which need not match it (the clips' seams are not seamless).
-            qpos[-1], qvel[-1] = c.qpos[-1], c.qvel[-1]
+            times, qpos, qvel = c.grid(per_frame)
             tables.append(self.amp.features_batch(qpos, qvel, data))
             starts.append(start)
             steps.append(c.frame_dt / per_frame)
-            counts.append(m)
-            start += m + 1
+            counts.append(times.size - 1)
+            start += times.size
         self._table = np.concatenate(tables).astype(np.float32)
         self._grid_start = np.array(starts, dtype=np.int64)
         self._grid_step = np.array(steps)
@@ -146,7 +140,7 @@ class MotionLibrary:
         clip_ids = np.asarray(clip_ids, dtype=np.int64).reshape(-1)
         times = np.asarray(times, dtype=np.float64).reshape(-1)
         count = self._grid_count[clip_ids][:, None]
-        u = (times[:, None] + self._frame_offsets[None, :]) / self._grid_step[clip_ids][:, None]
+        u = self.amp.frame_times(times, self.amp_dt) / self._grid_step[clip_ids][:, None]
         u = np.where(self._loop[clip_ids][:, None], np.mod(u, count), np.clip(u, 0, count))
         i0 = np.minimum(u.astype(np.int64), count - 1)  # u >= 0 here, so astype floors
         w = (u - i0).astype(np.float32)[..., None]
@@ -164,7 +158,7 @@ class MotionLibrary:
         clip_ids = np.asarray(clip_ids, dtype=np.int64).reshape(-1)
         times = np.asarray(times, dtype=np.float64).reshape(-1)
         k = self.amp.num_frames
-        frame_times = (times[:, None] + self._frame_offsets[None, :]).reshape(-1)
+        frame_times = self.amp.frame_times(times, self.amp_dt).reshape(-1)
         qpos, qvel = self.states(np.repeat(clip_ids, k), frame_times)
         frames = self.amp.features_batch(qpos, qvel).reshape(-1, k, self.amp.frame_size)
         return self.amp.stack(frames)

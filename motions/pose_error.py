@@ -118,9 +118,7 @@ class PoseErrorMetric:
 
         qpos, clip_index, times = [], [], []
         for ci, c in enumerate(clips):
-            t = np.arange((c.num_frames - 1) * self.substeps + 1) * (c.frame_dt / self.substeps)
-            q, _ = c.sample_batch(t)
-            q[-1] = c.qpos[-1]  # the last grid point is the last frame itself (a loop would wrap it)
+            t, q, _ = c.grid(self.substeps)
             qpos.append(q)
             clip_index.append(np.full(t.size, ci, dtype=np.int64))
             times.append(t)
