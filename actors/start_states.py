@@ -82,8 +82,8 @@ class StartStates:
         """An entry for a given state, as is (no lift), its frame repeated as history."""
         qpos = np.asarray(qpos, dtype=np.float64).reshape(1, -1)
         qvel = np.asarray(qvel, dtype=np.float64).reshape(1, -1)
-        frame = self.amp.features_batch(qpos, qvel, self._data)
-        return qpos, qvel, np.repeat(frame[:, None, :], self.amp.num_frames, axis=1)
+        frame = self.amp.features_batch(qpos, qvel, self._data)[0]
+        return qpos, qvel, self.amp.new_history(frame)[None]
 
     def choose(self, u_clip: float, u_time: float) -> tuple[int, int]:
         """(clip, entry) of a reference start for uniforms in [0, 1): clip by library weight, grid time

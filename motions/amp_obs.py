@@ -28,7 +28,7 @@ import math
 import mujoco
 import numpy as np
 
-from .model import ROOT_BODY, body_id
+from .model import ROOT_BODY, body_id, require_free_root
 from .rotations import to_heading_frame
 
 #: Bodies whose positions (relative to the root) enter the AMP observation, in this order.
@@ -101,8 +101,7 @@ class AmpObservation:
     def __init__(self, model: mujoco.MjModel, num_frames: int = 2):
         if int(num_frames) < 1:
             raise ValueError(f"num_frames must be >= 1, got {num_frames}")
-        if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or model.jnt_qposadr[0] != 0:
-            raise ValueError("the AMP observation needs a model whose first joint is the free root joint")
+        require_free_root(model, "the AMP observation")
         self.model = model
         self.num_frames = int(num_frames)
         self.root_id = body_id(model, ROOT_BODY)

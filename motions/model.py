@@ -27,6 +27,12 @@ def body_id(model: mujoco.MjModel, name: str) -> int:
     return int(idx)
 
 
+def require_free_root(model: mujoco.MjModel, who: str) -> None:
+    """ValueError (naming ``who``) unless the model's first joint is the free root joint, at qpos 0."""
+    if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or model.jnt_qposadr[0] != 0:
+        raise ValueError(f"{who} needs a model whose first joint is the free root joint")
+
+
 class LowestGeomHeight:
     """Lowest world z over the character's geoms (not the world's, e.g. the floor), for one model.
 

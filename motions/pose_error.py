@@ -42,7 +42,7 @@ import mujoco
 import numpy as np
 
 from motions import MotionClip, load_model
-from motions.model import ROOT_BODY, body_id
+from motions.model import ROOT_BODY, body_id, require_free_root
 from motions.rotations import heading_angle, quat_conj, quat_mul, to_heading_frame, yaw_quat
 
 #: Weights of the total pose error (position, rotation, joint), from the seed paper.
@@ -98,8 +98,7 @@ class PoseErrorMetric:
         if int(substeps) < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
         m = self.model
-        if m.njnt < 1 or m.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or m.jnt_qposadr[0] != 0:
-            raise ValueError("PoseErrorMetric needs a model whose first joint is the free root joint")
+        require_free_root(m, "PoseErrorMetric")
         for c in clips:
             if c.qpos.shape[1] != m.nq:
                 raise ValueError(f"clip {c.name} has nq {c.qpos.shape[1]}, the model {m.nq}")
