@@ -54,16 +54,6 @@ def reward_and_distance(root_xy, root_vel_xy, target_xy, v_star) -> tuple[np.nda
     return POSITION_WEIGHT * np.exp(-POSITION_SCALE * d2) + VELOCITY_WEIGHT * vel_term, dist
 
 
-def horizontal_distance(root_xy, target_xy) -> np.ndarray:
-    delta = np.asarray(target_xy, dtype=float) - np.asarray(root_xy, dtype=float)
-    return np.sqrt(np.sum(delta * delta, axis=-1))
-
-
-def target_reached(root_xy, target_xy, radius: float) -> np.ndarray:
-    """True where the root is within ``radius`` (horizontal) of the target."""
-    return horizontal_distance(root_xy, target_xy) < radius
-
-
 def place_target(root_xy, heading, u_distance, u_angle,
                  distance_range: tuple[float, float], angle_range: tuple[float, float]) -> np.ndarray:
     """Targets (..., 2) from uniforms u in [0, 1): distance and direction (relative to the heading)
@@ -89,13 +79,6 @@ def heading_frame_scalar(dx: float, dy: float, heading: float) -> tuple[float, f
     """motions.rotations.to_heading_frame for one (dx, dy) in plain floats."""
     c, s = math.cos(heading), math.sin(heading)
     return c * dx + s * dy, c * dy - s * dx
-
-
-def sample_target(rng: np.random.Generator, root_xy, heading: float,
-                  distance_range: tuple[float, float], angle_range: tuple[float, float]) -> np.ndarray:
-    """A new target (2,) at a uniform distance and direction (relative to ``heading``) from the root."""
-    u = rng.random(2)
-    return place_target(np.asarray(root_xy, dtype=float)[:2], heading, u[0], u[1], distance_range, angle_range)
 
 
 def target_in_heading_frame(root_xy, heading, target_xy) -> np.ndarray:

@@ -19,7 +19,7 @@ at once, so the returned ``obs`` row is already the first observation of the nex
     info["target_reached"] (N,) bool, info["fell"] (N,) bool, info["unstable"] (N,) bool (this step)
     info["episode_length"], info["episode_return"], info["episode_targets_reached"] (N,): the finished
         episode's length (control steps), summed r_task and targets reached; 0 where not done.
-Arrays are fresh copies (safe to keep). ``stats()`` gives running totals (episodes, falls, ...).
+Arrays are fresh copies (safe to keep). ``totals()`` gives running totals (episodes, falls, ...).
 """
 from __future__ import annotations
 
@@ -162,14 +162,3 @@ class VecHumanoidEnv:
         targets_reached (this step's reaches, summed), and over finished episodes: episode_steps,
         episode_targets_reached, episode_return."""
         return dict(self._totals)
-
-    def stats(self) -> dict[str, float]:
-        """Running totals since construction: steps, episodes, falls, truncations, unstable,
-        targets_reached, plus mean_episode_length and fall_rate (falls / episodes)."""
-        t = dict(self._totals)
-        t.pop("episode_targets_reached")
-        t.pop("episode_return")
-        episodes = max(1, t["episodes"])
-        t["mean_episode_length"] = t.pop("episode_steps") / episodes
-        t["fall_rate"] = t["falls"] / episodes
-        return {k: float(v) for k, v in t.items()}

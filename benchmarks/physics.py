@@ -69,7 +69,7 @@ def run_benchmark(seconds: float = 2.0, config: EnvConfig | None = None, num_env
     limit = mj_per_s / config.substeps
     mj_n_per_s = phys_n_steps / phys_n_time
     env_per_s = env_steps / env_time
-    stats = venv.stats()
+    totals = venv.totals()
     return {
         "physics_mj_steps_per_s": mj_per_s,
         "physics_control_steps_per_s_limit": limit,
@@ -82,7 +82,7 @@ def run_benchmark(seconds: float = 2.0, config: EnvConfig | None = None, num_env
         "env_num_envs": float(num_envs),
         "env_substeps": float(config.substeps),
         "env_physics_loop_fraction": env_physics / env_time,
-        "env_mean_episode_length": stats["mean_episode_length"],
+        "env_mean_episode_length": totals["episode_steps"] / max(1, totals["episodes"]),
     }
 
 

@@ -46,7 +46,7 @@ def test_vector_env_same_seed_same_trajectory():
         for _ in range(80):  # random actions fall in ~20 steps: several auto-resets per env
             obs, r, term, trunc, info = venv.step(rng.uniform(-1, 1, size=(4, venv.action_size)))
             out += [obs, r, term, trunc, info["amp_obs"], info["final_obs"], info["episode_length"]]
-        return out, venv.stats()
+        return out, venv.totals()
 
     (a, sa), (b, sb) = run(), run()
     assert sa == sb and sa["episodes"] >= 8

@@ -141,15 +141,15 @@ def test_random_actions_stay_finite_and_bounded(config):
         assert np.isfinite(obs).all() and np.isfinite(info["amp_obs"]).all() and np.isfinite(r).all()
         max_qvel = max(max_qvel, float(np.abs(venv.batch.qvel).max()))
         max_pos = max(max_pos, float(np.abs(venv.batch.qpos[:, :3]).max()))
-    stats = venv.stats()
-    assert stats["unstable"] == 0
+    totals = venv.totals()
+    assert totals["unstable"] == 0
     assert max_qvel < 100.0, max_qvel  # ~30 rad/s in practice
     assert max_pos < 20.0, max_pos
     assert int(venv.batch.sims.warning.sum()) == 0  # no MuJoCo warnings/resets
     if config.fall_on_contact:
-        assert stats["falls"] > 0 and stats["truncations"] == 0
+        assert totals["falls"] > 0 and totals["truncations"] == 0
     else:
-        assert stats["falls"] == 0 and stats["truncations"] >= 8  # 300-step episodes ran to the time limit
+        assert totals["falls"] == 0 and totals["truncations"] >= 8  # 300-step episodes ran to the time limit
 
 
 # ------------------------------------------------------------------------------ reference starts

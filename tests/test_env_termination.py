@@ -103,9 +103,9 @@ def test_vector_env_auto_resets_and_reports_episodes():
             assert not trunc.any()
             np.testing.assert_array_equal(info["final_obs"], obs)
             np.testing.assert_array_equal(info["episode_length"], 0)
-    stats = venv.stats()
-    assert stats["episodes"] == 3 and stats["truncations"] == 3 and stats["falls"] == 0
-    assert stats["mean_episode_length"] == 6
+    totals = venv.totals()
+    assert totals["episodes"] == 3 and totals["truncations"] == 3 and totals["falls"] == 0
+    assert totals["episode_steps"] / totals["episodes"] == 6
 
 
 def test_vector_env_falls_are_terminations_with_pre_reset_amp_obs():
@@ -123,7 +123,7 @@ def test_vector_env_falls_are_terminations_with_pre_reset_amp_obs():
             np.testing.assert_array_equal(info["amp_obs"][i, :84], prev_amp_last[i])
             np.testing.assert_array_equal(info["amp_obs"][i, 84:], info["final_obs"][i, :84])
             seen += len(i)
-    assert seen >= 4 and venv.stats()["falls"] == seen
+    assert seen >= 4 and venv.totals()["falls"] == seen
 
 
 def test_numerical_blow_ups_are_reported_unstable(tmp_path, monkeypatch):
@@ -139,4 +139,4 @@ def test_numerical_blow_ups_are_reported_unstable(tmp_path, monkeypatch):
     np.testing.assert_array_equal(term[:2], True)
     assert not info["fell"][:2].any()
     assert np.isfinite(obs).all()  # the unstable envs were reset
-    assert venv.stats()["unstable"] == 2
+    assert venv.totals()["unstable"] == 2
