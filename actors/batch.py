@@ -1,25 +1,22 @@
 """The simulation engine: N humanoid envs on one prepared MjModel, stepped together, with resets, falls,
 the target task and the observations (no auto-reset).
 
-Observation (float32, ``observation_size`` = 84 + 2 for the shipped humanoid; ``observation_layout``
-names the slices): [0:84] the AMP single-frame features of motions.amp_obs; [84:86] the target's (x, y)
-relative to the root in the heading frame (x forward, y left). AMP observation (float32,
-``amp_obs_size`` = amp_num_frames * 84): frames one control step apart, oldest first, as the motion
-library's demonstrations.
+Observation (float32; ``observation_layout`` names the slices): the AMP single-frame features of
+motions.amp_obs (84 for the shipped humanoid), then the target's (x, y) relative to the root in the
+heading frame (x forward, y left). AMP observation: ``amp_num_frames`` frames one control step apart,
+oldest first, as the motion library's demonstrations.
 
-Resets: a share ``default_pose_share`` of episodes starts from the default standing pose (random heading,
-AMP history = the current frame repeated), the others from a reference-clip frame at a random time (clip
-by library weight, time uniform on a ``rsi_grid_hz`` grid); see StartStates. The first target lies at a
-uniform distance in ``target_distance`` and direction in ``target_angle`` (relative to the heading) from
-the root; a reached target (< ``target_reached_radius``) is counted and replaced the same way. ``v*`` of
-the task reward is the episode's clip speed unless ``target_speed`` is set.
+Resets: a share ``default_pose_share`` of episodes starts from the default standing pose (random heading),
+the others from a reference-clip frame (clip by library weight, time uniform on the StartStates grid).
+The first target lies at a uniform distance in ``target_distance`` and direction in ``target_angle``
+(relative to the heading) from the root; a reached target (< ``target_reached_radius``) is counted and
+replaced the same way. ``v*`` of the task reward is the episode's clip speed unless ``target_speed`` is set.
 
-Physics: the N simulations live in one persistent ``mujoco.batch.Batch`` (one MjData each, stepped in
-MuJoCo's C loop). A control step is ``step(nstep=substeps, stage=mjSTAGE_VEL)``: the substeps, then the
-position and velocity stages of the new state (what ``mj_step1`` computes), so after a control step the
-kinematics and contacts belong to the new state; this is bit-identical to ``mj_step2`` + ``mj_step1`` per
-substep on one MjData per env (tested). ``qpos`` / ``qvel`` are views of the batch's state rows, ``xpos`` /
-``xmat`` its read-only outputs.
+Physics: one persistent ``mujoco.batch.Batch`` (one MjData per env, stepped in MuJoCo's C loop). A control
+step is ``step(nstep=substeps, stage=mjSTAGE_VEL)``: the substeps, then the position and velocity stages
+of the new state (what ``mj_step1`` computes), so afterwards the kinematics and contacts belong to the new
+state; bit-identical to ``mj_step2`` + ``mj_step1`` per substep on one MjData (tested). ``qpos`` / ``qvel``
+are views of the batch's state rows, ``xpos`` / ``xmat`` its read-only outputs.
 
 Falls (``terminated``): root height < ``fall_height``, or (``fall_on_contact``) a floor contact of a
 character geom other than the feet (FloorContacts), or a non-finite / exploding state (also reported as
@@ -132,7 +129,7 @@ class HumanoidBatch:
     def reset_envs(self, indices, options: dict[str, Any] | None = None) -> None:
         """Reset the listed envs (reference state or default pose) and write their first observations.
 
-        ``options`` (tests and evaluation; applies to every listed env): ``"default_pose": bool`` forces
+        ``options`` (applying to every listed env): ``"default_pose": bool`` forces
         the start kind; ``"clip_id"`` and/or ``"time"`` fix the reference frame (an exact, not gridded,
         time); ``"qpos"`` (+ ``"qvel"``) start from an explicit state (not lifted, frame repeated as
         history); ``"target_xy"`` fixes the first target. Each reset draws 6 uniforms from the env's
@@ -180,7 +177,7 @@ class HumanoidBatch:
     def _start(self, i: int, qpos, qvel, history, clip_id: int, t: float, default: bool, yaw: float) -> None:
         """Write env i's start state (default entry turned by ``yaw``); :meth:`_forward` then computes it."""
         # What mj_resetData would reset that affects the dynamics (it also clears ~100 kB of other
-        # buffers, which costs 5-30 us per reset): clock, state, activations, solver warm start.
+        # buffers, at a cost per reset): clock, state, activations, solver warm start.
         self._time[i] = 0.0
         self.qpos[i] = qpos
         self.qvel[i] = qvel

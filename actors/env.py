@@ -56,7 +56,7 @@ class HumanoidEnv:
         return self._batch.actions.actions_for_targets(joint_targets)
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Start an episode; ``seed`` re-seeds the env's generator. ``options`` (tests, evaluation):
+        """Start an episode; ``seed`` re-seeds the env's generator. ``options``:
         ``default_pose`` (bool), ``clip_id`` / ``time`` (exact reference frame), ``qpos`` / ``qvel``
         (explicit state), ``target_xy`` -- see HumanoidBatch.reset_envs."""
         if seed is not None:

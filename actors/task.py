@@ -1,10 +1,5 @@
-"""The target-location task: reach a point on the ground while staying up (AMP paper, Peng et al. 2021).
-
-Where this sits in the data flow: motions (the clip's speed v*) -> env (calls these pure functions every
-control step) -> rollout actor (task reward r_task, next to the discriminator's style reward) ->
-learner / balancer (which weights r_task against r_style).
-
-Everything here is a pure numpy function of arrays; leading dimensions broadcast (one env or N envs).
+"""The target-location task (AMP paper, Peng et al. 2021): reach a point on the ground while staying up.
+Pure numpy functions (leading dimensions broadcast: one env or N), with plain-float twins for one env.
 
 Reward:  r_task = 0.7 exp(-0.5 d^2) + 0.3 exp(-max(0, v* - u.v)^2)
   d: horizontal distance root -> target, u: unit vector root -> target, v: root horizontal velocity,

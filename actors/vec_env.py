@@ -1,12 +1,8 @@
-"""N humanoid envs stepped together, with auto-reset and batched numpy outputs, for the rollout actor.
+"""N humanoid envs stepped together with auto-reset and batched numpy outputs (the rollout actor's env).
 
-Where this sits in the data flow: motions -> env (HumanoidBatch, the vectorised engine in env.py) ->
-**VecHumanoidEnv** -> rollout actor (runs the policy on ``obs``, the discriminator on
-``info["amp_obs"]``, bootstraps truncated episodes from ``info["final_obs"]``) -> learner / balancer.
-
-All envs share one prepared MjModel (each has its own simulation and np.random.Generator, spawned from
-``seed``). Every step advances all envs; envs whose episode ended (terminated or truncated) are reset
-at once, so the returned ``obs`` row is already the first observation of the next episode.
+A HumanoidBatch underneath: one prepared MjModel, one simulation and np.random.Generator per env (spawned
+from ``seed``). Every step advances all envs; envs whose episode ended (terminated or truncated) are
+reset at once, so the returned ``obs`` row is already the first observation of the next episode.
 
 ``step(actions (N, action_size))`` returns ``(obs, reward, terminated, truncated, info)``:
     obs         (N, observation_size) float32   (post-reset rows for finished envs)

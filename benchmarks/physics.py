@@ -1,6 +1,5 @@
 """Physics vs environment throughput: how much of a control step the env's own Python costs.
 
-Where this sits in the data flow: motions -> env (measured here) -> rollout actor -> learner / balancer.
 The rollout actor's budget is that everything except physics and the networks costs < 20 % of a control
 step; this measures the env's share of that on one core, networks excluded.
 

@@ -1,9 +1,9 @@
-"""Reference motions for AMP: the humanoid model, DeepMimic clips converted to MuJoCo, the AMP observation
-and the motion library the trainer samples reference states and demonstrations from.
+"""Reference motions for AMP: the humanoid model, DeepMimic clips converted to MuJoCo, the AMP observation,
+the motion library (reference states, demonstrations) and the pose error against a clip.
 
 Modules: model.py (the MJCF), rotations.py (quaternion maths), clip.py (clip files -> MotionClip),
-amp_obs.py (the one AMP feature definition), library.py (MotionLibrary), benchmark.py (throughput).
-This package imports no other package of the project.
+amp_obs.py (the AMP features), library.py (MotionLibrary), pose_error.py (PoseErrorMetric), errors.py
+(MotionError). This package imports no other package of the project.
 """
 from .amp_obs import KEY_BODIES, AmpObservation, compute_amp_features
 from .clip import CLIP_NAMES, MotionClip, load_clip, summarise_clips

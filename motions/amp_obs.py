@@ -1,9 +1,7 @@
 """The AMP observation: the one definition of the discriminator's input, from a MuJoCo state.
 
-Both sides of the discriminator call this module: the motion library (demonstrations, from clip states)
-and the environment (policy samples, from the simulation's MjData). Features are read from MjData after
-kinematics (``mj_kinematics`` or ``mj_forward``), so a clip state and a simulated state with the same
-qpos/qvel give the same features.
+Features are read from MjData after kinematics (``mj_kinematics`` or ``mj_forward``), so a clip state and
+a simulated state with the same qpos/qvel give the same features.
 
 Per frame (84 numbers for the shipped humanoid), in this order:
 

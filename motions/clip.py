@@ -1,10 +1,7 @@
 """Reference clips: read a DeepMimic clip file, validate it, convert it to the MJCF's qpos/qvel, and sample it.
 
-Data flow: ``humanoid3d_*.txt`` (Y-up, DeepMimic joint order) --load_clip--> :class:`MotionClip` (Z-up,
-MuJoCo qpos order, qvel from ``mj_differentiatePos``) --sample/sample_batch--> states for reference-state
-initialisation and for the AMP demonstration features (library.py).
-
-Conventions (see data/README.md for the file format):
+``humanoid3d_*.txt`` is Y-up in DeepMimic joint order; a :class:`MotionClip` is Z-up in MuJoCo qpos order,
+with qvel from ``mj_differentiatePos``. Conventions (see data/README.md for the file format):
 
 * Frames are evenly spaced; ``frame_dt`` is the mean of the per-frame durations (they must agree to 1 %).
 * ``qvel[i]`` is the forward difference from frame i to frame i+1. For the last frame: a looping clip's

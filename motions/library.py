@@ -1,8 +1,5 @@
-"""The motion library: a set of clips the trainer draws reference states and AMP demonstrations from.
-
-Data flow: clips (clip.py) --construction--> per-clip tables of single-frame AMP features (amp_obs.py)
-on a dense time grid --sample_amp_demos--> stacked demonstration observations for the discriminator;
-and --sample_state / states--> (qpos, qvel) for reference-state initialisation of the environment.
+"""The motion library: a set of clips with precomputed AMP feature tables, sampled for reference states
+(qpos, qvel) and stacked AMP demonstrations.
 
 Grid: clip c gets S_c = ceil(frame_dt_c * grid_substeps / amp_dt) points per frame interval, so the step
 is frame_dt_c / S_c <= amp_dt / grid_substeps (default 8: 1/240 s, about 4.2 ms, for the 30 fps clips), and

@@ -1,13 +1,8 @@
 """Pose error of simulated humanoid states against a reference clip, heading- and position-invariant.
 
-Role in the data flow: training writes checkpoints and ``metrics.jsonl`` -> the evaluation
-(``learner/evaluate.py``) rolls the checkpoint's policy out in the environment and scores every
-simulated frame with :class:`PoseErrorMetric` against the run's reference clip(s) -> ``eval.json``.
-This module depends only on ``motions`` (model, clips, rotations) and numpy.
-
 Reference grid. At construction every clip is sampled on a dense time grid: every clip frame plus
-``substeps - 1`` interpolated points per frame interval (``MotionClip.sample_batch``: linear hinges,
-slerped root rotation), ``(num_frames - 1) * substeps + 1`` states per clip (153 for the walk clip
+``substeps - 1`` interpolated points per frame interval (``MotionClip.grid``: linear hinges, slerped
+root rotation), ``(num_frames - 1) * substeps + 1`` states per clip (153 for the walk clip
 with the default 4). For each grid state the features are precomputed from ``mj_kinematics``:
 
 * ``positions`` (B, 3): origins (``data.xpos``) of the compared bodies minus the root origin, in the

@@ -1,4 +1,4 @@
-"""Vectorised quaternion and rotation helpers (numpy) used by the clip conversion and the AMP features.
+"""Vectorised quaternion and rotation helpers (numpy): products, matrices, Euler angles, slerp, heading.
 
 Quaternions are ``(..., 4)`` arrays, scalar first (w, x, y, z), the MuJoCo convention. Every function
 broadcasts over leading dimensions and never modifies its inputs.
