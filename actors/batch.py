@@ -129,11 +129,11 @@ class HumanoidBatch:
     def reset_envs(self, indices, options: dict[str, Any] | None = None) -> None:
         """Reset the listed envs (reference state or default pose) and write their first observations.
 
-        ``options`` (applying to every listed env): ``"default_pose": bool`` forces
-        the start kind; ``"clip_id"`` and/or ``"time"`` fix the reference frame (an exact, not gridded,
-        time); ``"qpos"`` (+ ``"qvel"``) start from an explicit state (not lifted, frame repeated as
-        history); ``"target_xy"`` fixes the first target. Each reset draws 6 uniforms from the env's
-        generator whatever the options, so the streams stay aligned.
+        ``options`` (applying to every listed env): ``"default_pose": bool`` forces the start kind;
+        ``"clip_id"`` and/or ``"time"`` fix the reference frame (an exact, not gridded, time); ``"qpos"``
+        (+ ``"qvel"``) start from an explicit state (not lifted, frame repeated as history);
+        ``"target_xy"`` fixes the first target. Each reset draws 6 uniforms from the env's generator
+        whatever the options, so the streams stay aligned.
         """
         target_xy = None if not options else options.get("target_xy")
         ids = np.atleast_1d(np.asarray(indices, dtype=np.int64))
@@ -152,9 +152,13 @@ class HumanoidBatch:
         st = self.starts
         clip, e = st.choose(u[0], u[1])
         if u[2] < self.config.default_pose_share:
-            e = st.default_entry
-            return st.qpos[e], st.qvel[e], st.history[e], clip, 0.0, True, np.pi * (2.0 * u[3] - 1.0)
+            return self._default_start(clip, u[3])
         return st.qpos[e], st.qvel[e], st.history[e], clip, float(st.time[e]), False, 0.0
+
+    def _default_start(self, clip: int, u_yaw: float):
+        """The default-pose start (heading uniform in [-pi, pi) from ``u_yaw``); ``clip`` sets v*."""
+        st, e = self.starts, self.starts.default_entry
+        return st.qpos[e], st.qvel[e], st.history[e], clip, 0.0, True, np.pi * (2.0 * u_yaw - 1.0)
 
     def _start_from_options(self, u: np.ndarray, options: dict[str, Any]):
         """As _start_from_uniforms, with the overrides of reset_envs' ``options`` (slow, exact)."""
@@ -165,8 +169,7 @@ class HumanoidBatch:
         start = self._start_from_uniforms(u)
         default = bool(options.get("default_pose", start[5]))
         if default:
-            e = st.default_entry
-            return st.qpos[e], st.qvel[e], st.history[e], start[3], 0.0, True, np.pi * (2.0 * u[3] - 1.0)
+            return self._default_start(start[3], u[3])
         if "clip_id" in options or "time" in options or start[5]:
             clip = int(options.get("clip_id", start[3]))
             t = float(options.get("time", u[1] * self.library.clips[clip].duration))

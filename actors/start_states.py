@@ -1,5 +1,5 @@
-"""Precomputed reset states: reference-clip frames on a time grid and the default standing pose, each
-lifted clear of the floor and with its AMP frame history, so that a reset is a few copies."""
+"""Precomputed reset states: reference-clip frames on a time grid and the default standing pose, with
+their AMP frame histories."""
 from __future__ import annotations
 
 import bisect
@@ -45,13 +45,12 @@ class StartStates:
         self.history = np.concatenate(history)
         self.clip_id = np.concatenate(clip_ids).astype(np.int64)
         self.time = np.concatenate(times)
-        self.clip_start = np.array(starts, dtype=np.int64)
-        self.clip_count = np.array(counts, dtype=np.int64)
+        self.clip_start, self.clip_count = starts, counts  # first entry and entry count of each clip
         self.default_entry = total
         self._cum_weights = np.cumsum(library.weights).tolist()
-        self._clip_start, self._clip_count = self.clip_start.tolist(), self.clip_count.tolist()
 
     def lowest(self, qpos: np.ndarray) -> float:
+        """The lowest geom point of the model at ``qpos`` (mj_kinematics on a scratch MjData)."""
         d = self._data
         d.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, d)
@@ -88,6 +87,6 @@ class StartStates:
     def choose(self, u_clip: float, u_time: float) -> tuple[int, int]:
         """(clip, entry) of a reference start for uniforms in [0, 1): clip by library weight, grid time
         uniform (plain floats and bisect: resets come one or two at a time)."""
-        clip = min(bisect.bisect_right(self._cum_weights, u_clip), len(self._clip_count) - 1)
-        count = self._clip_count[clip]
-        return clip, self._clip_start[clip] + min(int(u_time * count), count - 1)
+        clip = min(bisect.bisect_right(self._cum_weights, u_clip), len(self.clip_count) - 1)
+        count = self.clip_count[clip]
+        return clip, self.clip_start[clip] + min(int(u_time * count), count - 1)
