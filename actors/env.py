@@ -20,7 +20,7 @@ class HumanoidEnv:
     Deterministic given the seed passed to ``reset`` (its own np.random.Generator). ``info`` holds
     ``amp_obs`` (float32, amp_obs_size), ``target_xy``, ``target_reached`` (this step),
     ``targets_reached`` and ``episode_step`` (this episode), ``fell``, ``unstable``, ``clip_id``,
-    ``default_pose``. ``model`` (if given) is copied, never modified.
+    ``clip_time``, ``default_pose``. ``model`` (if given) is copied, never modified.
     """
 
     def __init__(self, config: EnvConfig | None = None, model: mujoco.MjModel | None = None,
