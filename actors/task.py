@@ -1,10 +1,5 @@
-"""The target-location task: reach a point on the ground while staying up (AMP paper, Peng et al. 2021).
-
-Where this sits in the data flow: motions (the clip's speed v*) -> env (calls these pure functions every
-control step) -> rollout actor (task reward r_task, next to the discriminator's style reward) ->
-learner / balancer (which weights r_task against r_style).
-
-Everything here is a pure numpy function of arrays; leading dimensions broadcast (one env or N envs).
+"""The target-location task (AMP paper, Peng et al. 2021): reach a point on the ground while staying up.
+Pure numpy functions (leading dimensions broadcast: one env or N), with plain-float twins for one env.
 
 Reward:  r_task = 0.7 exp(-0.5 d^2) + 0.3 exp(-max(0, v* - u.v)^2)
   d: horizontal distance root -> target, u: unit vector root -> target, v: root horizontal velocity,
@@ -16,6 +11,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from motions.rotations import to_heading_frame
 
 #: Size of the task observation: the target's (x, y) in the character's heading frame.
 TASK_OBS_SIZE = 2
@@ -52,16 +49,6 @@ def reward_and_distance(root_xy, root_vel_xy, target_xy, v_star) -> tuple[np.nda
     return POSITION_WEIGHT * np.exp(-POSITION_SCALE * d2) + VELOCITY_WEIGHT * vel_term, dist
 
 
-def horizontal_distance(root_xy, target_xy) -> np.ndarray:
-    delta = np.asarray(target_xy, dtype=float) - np.asarray(root_xy, dtype=float)
-    return np.sqrt(np.sum(delta * delta, axis=-1))
-
-
-def target_reached(root_xy, target_xy, radius: float) -> np.ndarray:
-    """True where the root is within ``radius`` (horizontal) of the target."""
-    return horizontal_distance(root_xy, target_xy) < radius
-
-
 def place_target(root_xy, heading, u_distance, u_angle,
                  distance_range: tuple[float, float], angle_range: tuple[float, float]) -> np.ndarray:
     """Targets (..., 2) from uniforms u in [0, 1): distance and direction (relative to the heading)
@@ -84,28 +71,12 @@ def place_target_scalar(root_x: float, root_y: float, heading: float, u_distance
 
 
 def heading_frame_scalar(dx: float, dy: float, heading: float) -> tuple[float, float]:
-    """rotate_to_heading for one vector in plain floats."""
+    """motions.rotations.to_heading_frame for one (dx, dy) in plain floats."""
     c, s = math.cos(heading), math.sin(heading)
     return c * dx + s * dy, c * dy - s * dx
-
-
-def sample_target(rng: np.random.Generator, root_xy, heading: float,
-                  distance_range: tuple[float, float], angle_range: tuple[float, float]) -> np.ndarray:
-    """A new target (2,) at a uniform distance and direction (relative to ``heading``) from the root."""
-    u = rng.random(2)
-    return place_target(np.asarray(root_xy, dtype=float)[:2], heading, u[0], u[1], distance_range, angle_range)
 
 
 def target_in_heading_frame(root_xy, heading, target_xy) -> np.ndarray:
     """The target relative to the root, rotated by -heading (x forward, y left), shape (..., 2)."""
     delta = np.asarray(target_xy, dtype=float) - np.asarray(root_xy, dtype=float)
-    return rotate_to_heading(delta, np.cos(heading), np.sin(heading))
-
-
-def rotate_to_heading(delta_xy, cos_heading, sin_heading) -> np.ndarray:
-    """World horizontal vectors (..., 2) expressed in the heading frame given cos/sin of the heading."""
-    delta_xy = np.asarray(delta_xy, dtype=float)
-    out = np.empty(delta_xy.shape)
-    out[..., 0] = cos_heading * delta_xy[..., 0] + sin_heading * delta_xy[..., 1]
-    out[..., 1] = cos_heading * delta_xy[..., 1] - sin_heading * delta_xy[..., 0]
-    return out
+    return to_heading_frame(delta, np.cos(heading), np.sin(heading))

@@ -1,12 +1,8 @@
-"""N humanoid envs stepped together, with auto-reset and batched numpy outputs, for the rollout actor.
+"""N humanoid envs stepped together with auto-reset and batched numpy outputs (the rollout actor's env).
 
-Where this sits in the data flow: motions -> env (HumanoidBatch, the vectorised engine in env.py) ->
-**VecHumanoidEnv** -> rollout actor (runs the policy on ``obs``, the discriminator on
-``info["amp_obs"]``, bootstraps truncated episodes from ``info["final_obs"]``) -> learner / balancer.
-
-All envs share one prepared MjModel (each has its own simulation and np.random.Generator, spawned from
-``seed``). Every step advances all envs; envs whose episode ended (terminated or truncated) are reset
-at once, so the returned ``obs`` row is already the first observation of the next episode.
+A HumanoidBatch underneath: one prepared MjModel, one simulation and np.random.Generator per env (spawned
+from ``seed``). Every step advances all envs; envs whose episode ended (terminated or truncated) are
+reset at once, so the returned ``obs`` row is already the first observation of the next episode.
 
 ``step(actions (N, action_size))`` returns ``(obs, reward, terminated, truncated, info)``:
     obs         (N, observation_size) float32   (post-reset rows for finished envs)
@@ -19,7 +15,7 @@ at once, so the returned ``obs`` row is already the first observation of the nex
     info["target_reached"] (N,) bool, info["fell"] (N,) bool, info["unstable"] (N,) bool (this step)
     info["episode_length"], info["episode_return"], info["episode_targets_reached"] (N,): the finished
         episode's length (control steps), summed r_task and targets reached; 0 where not done.
-Arrays are fresh copies (safe to keep). ``stats()`` gives running totals (episodes, falls, ...).
+Arrays are fresh copies (safe to keep). ``totals()`` gives running totals (episodes, falls, ...).
 """
 from __future__ import annotations
 
@@ -30,7 +26,7 @@ import numpy as np
 
 import motions
 
-from .env import HumanoidBatch
+from .batch import HumanoidBatch
 from .env_config import EnvConfig
 
 
@@ -162,14 +158,3 @@ class VecHumanoidEnv:
         targets_reached (this step's reaches, summed), and over finished episodes: episode_steps,
         episode_targets_reached, episode_return."""
         return dict(self._totals)
-
-    def stats(self) -> dict[str, float]:
-        """Running totals since construction: steps, episodes, falls, truncations, unstable,
-        targets_reached, plus mean_episode_length and fall_rate (falls / episodes)."""
-        t = dict(self._totals)
-        t.pop("episode_targets_reached")
-        t.pop("episode_return")
-        episodes = max(1, t["episodes"])
-        t["mean_episode_length"] = t.pop("episode_steps") / episodes
-        t["fall_rate"] = t["falls"] / episodes
-        return {k: float(v) for k, v in t.items()}

@@ -1,6 +1,5 @@
 """Physics vs environment throughput: how much of a control step the env's own Python costs.
 
-Where this sits in the data flow: motions -> env (measured here) -> rollout actor -> learner / balancer.
 The rollout actor's budget is that everything except physics and the networks costs < 20 % of a control
 step; this measures the env's share of that on one core, networks excluded.
 
@@ -69,7 +68,7 @@ def run_benchmark(seconds: float = 2.0, config: EnvConfig | None = None, num_env
     limit = mj_per_s / config.substeps
     mj_n_per_s = phys_n_steps / phys_n_time
     env_per_s = env_steps / env_time
-    stats = venv.stats()
+    totals = venv.totals()
     return {
         "physics_mj_steps_per_s": mj_per_s,
         "physics_control_steps_per_s_limit": limit,
@@ -82,7 +81,7 @@ def run_benchmark(seconds: float = 2.0, config: EnvConfig | None = None, num_env
         "env_num_envs": float(num_envs),
         "env_substeps": float(config.substeps),
         "env_physics_loop_fraction": env_physics / env_time,
-        "env_mean_episode_length": stats["mean_episode_length"],
+        "env_mean_episode_length": totals["episode_steps"] / max(1, totals["episodes"]),
     }
 
 
@@ -106,7 +105,7 @@ class _RawPhysics:
         if u[2] < self.batch.config.default_pose_share:
             e = st.default_entry
         else:
-            e = int(st.choose(np.array([u[0]]), np.array([u[1]]))[0])
+            _, e = st.choose(u[0], u[1])
         mujoco.mj_resetData(self.model, d)
         d.qpos[:] = st.qpos[e]
         d.qvel[:] = st.qvel[e]

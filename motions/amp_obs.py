@@ -1,9 +1,7 @@
 """The AMP observation: the one definition of the discriminator's input, from a MuJoCo state.
 
-Both sides of the discriminator call this module: the motion library (demonstrations, from clip states)
-and the environment (policy samples, from the simulation's MjData). Features are read from MjData after
-kinematics (``mj_kinematics`` or ``mj_forward``), so a clip state and a simulated state with the same
-qpos/qvel give the same features.
+Features are read from MjData after kinematics (``mj_kinematics`` or ``mj_forward``), so a clip state and
+a simulated state with the same qpos/qvel give the same features.
 
 Per frame (84 numbers for the shipped humanoid), in this order:
 
@@ -23,13 +21,28 @@ observation is ``num_frames`` frames, oldest first, concatenated.
 """
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
-from .model import ROOT_BODY, body_id
+from .model import ROOT_BODY, body_id, require_free_root
+from .rotations import to_heading_frame
 
 #: Bodies whose positions (relative to the root) enter the AMP observation, in this order.
 KEY_BODIES = ("right_hand", "left_hand", "right_foot", "left_foot", "head")
+
+#: Where the root x axis's horizontal part is shorter than this (the axis points straight up or down),
+#: the heading is undefined and taken as 0.
+HEADING_EPS = 1e-9
+
+
+def root_heading(root_xmat) -> float:
+    """The heading (radians) of one root orientation, MuJoCo's row-major ``xmat`` (9,), in plain floats:
+    the yaw of the root x axis, 0 where undefined (the rule of :func:`features_from_kinematics`, which
+    uses the cosine and sine of the same angle)."""
+    hx, hy = root_xmat[0], root_xmat[3]
+    return math.atan2(hy, hx) if math.hypot(hy, hx) >= HEADING_EPS else 0.0
 
 
 def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: np.ndarray,
@@ -55,10 +68,10 @@ def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: n
         raise ValueError(f"out has shape {out.shape}, the features need {(n, width)}")
     hx, hy = root_rot[:, 0, 0], root_rot[:, 1, 0]
     norm = np.hypot(hx, hy)
-    if n and norm.min() >= 1e-9:  # heading defined everywhere (the usual case); same numbers as below
+    if n and norm.min() >= HEADING_EPS:  # heading defined everywhere (the usual case); same numbers as below
         c, s = (hx / norm)[:, None], (hy / norm)[:, None]
     else:  # the root x axis points straight up or down somewhere (or NaN): heading 0 there
-        degenerate = norm < 1e-9
+        degenerate = norm < HEADING_EPS
         safe = np.where(degenerate, 1.0, norm)
         c = np.where(degenerate, 1.0, hx / safe)[:, None]
         s = np.where(degenerate, 0.0, hy / safe)[:, None]
@@ -71,12 +84,7 @@ def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: n
     w = qvel[:, 3:6]
     vec[:, 3] = root_rot[:, :, 0] * w[:, 0:1] + root_rot[:, :, 1] * w[:, 1:2] + root_rot[:, :, 2] * w[:, 2:3]
     np.subtract(key_pos, root_pos[:, None, :], out=vec[:, 4:])
-    x, y = vec[..., 0], vec[..., 1]
-    turned = np.empty_like(vec)  # rotated by -heading about z
-    turned[..., 0] = c * x + s * y
-    turned[..., 1] = -s * x + c * y
-    turned[..., 2] = vec[..., 2]
-    turned = turned.reshape(n, 3 * (4 + k))
+    turned = to_heading_frame(vec, c, s).reshape(n, 3 * (4 + k))
     out[:, 0] = root_pos[:, 2]
     out[:, 1:13] = turned[:, :12]
     out[:, 13:13 + nj] = qpos[:, 7:]
@@ -91,8 +99,7 @@ class AmpObservation:
     def __init__(self, model: mujoco.MjModel, num_frames: int = 2):
         if int(num_frames) < 1:
             raise ValueError(f"num_frames must be >= 1, got {num_frames}")
-        if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or model.jnt_qposadr[0] != 0:
-            raise ValueError("the AMP observation needs a model whose first joint is the free root joint")
+        require_free_root(model, "the AMP observation")
         self.model = model
         self.num_frames = int(num_frames)
         self.root_id = body_id(model, ROOT_BODY)
@@ -113,6 +120,11 @@ class AmpObservation:
             start += width
         self.frame_size = start
         self.size = self.frame_size * self.num_frames
+
+    def frame_times(self, times: np.ndarray, dt: float) -> np.ndarray:
+        """(S, num_frames) times of the stacked frames that end at each of ``times`` (S,), ``dt`` apart,
+        oldest first."""
+        return np.asarray(times, dtype=np.float64).reshape(-1)[:, None] - dt * np.arange(self.num_frames - 1, -1, -1)
 
     def frame_features(self, data: mujoco.MjData) -> np.ndarray:
         """Features (frame_size,) float64 of ``data``, on which mj_kinematics or mj_forward has run."""

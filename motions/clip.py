@@ -1,10 +1,7 @@
 """Reference clips: read a DeepMimic clip file, validate it, convert it to the MJCF's qpos/qvel, and sample it.
 
-Data flow: ``humanoid3d_*.txt`` (Y-up, DeepMimic joint order) --load_clip--> :class:`MotionClip` (Z-up,
-MuJoCo qpos order, qvel from ``mj_differentiatePos``) --sample/sample_batch--> states for reference-state
-initialisation and for the AMP demonstration features (library.py).
-
-Conventions (see data/README.md for the file format):
+``humanoid3d_*.txt`` is Y-up in DeepMimic joint order; a :class:`MotionClip` is Z-up in MuJoCo qpos order,
+with qvel from ``mj_differentiatePos``. Conventions (see data/README.md for the file format):
 
 * Frames are evenly spaced; ``frame_dt`` is the mean of the per-frame durations (they must agree to 1 %).
 * ``qvel[i]`` is the forward difference from frame i to frame i+1. For the last frame: a looping clip's
@@ -144,6 +141,16 @@ class MotionClip:
             arr.flags.writeable = False
         return cls(name=name, path=path, frame_dt=float(frame_dt), loop=bool(loop), qpos=qpos,
                    qvel=qvel, root_drift=drift, max_clamp=float(max_clamp), _free_adr=(pa, va))
+
+    def grid(self, per_frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, qpos, qvel) on a grid of ``per_frame`` points per frame interval, from frame 0 to the last
+        frame: ``(num_frames - 1) * per_frame + 1`` states, every frame among them. The last point is the
+        last frame itself (a looping clip's ``sample(duration)`` is the next cycle's frame 0, which need
+        not match it: the clips' seams are not seamless)."""
+        times = np.arange((self.num_frames - 1) * per_frame + 1) * (self.frame_dt / per_frame)
+        qpos, qvel = self.sample_batch(times)
+        qpos[-1], qvel[-1] = self.qpos[-1], self.qvel[-1]
+        return times, qpos, qvel
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(qpos, qvel) at time t (seconds); see sample_batch."""

@@ -1,13 +1,8 @@
 """Pose error of simulated humanoid states against a reference clip, heading- and position-invariant.
 
-Role in the data flow: training writes checkpoints and ``metrics.jsonl`` -> the evaluation
-(``learner/evaluate.py``) rolls the checkpoint's policy out in the environment and scores every
-simulated frame with :class:`PoseErrorMetric` against the run's reference clip(s) -> ``eval.json``.
-This module depends only on ``motions`` (model, clips, rotations) and numpy.
-
 Reference grid. At construction every clip is sampled on a dense time grid: every clip frame plus
-``substeps - 1`` interpolated points per frame interval (``MotionClip.sample_batch``: linear hinges,
-slerped root rotation), ``(num_frames - 1) * substeps + 1`` states per clip (153 for the walk clip
+``substeps - 1`` interpolated points per frame interval (``MotionClip.grid``: linear hinges, slerped
+root rotation), ``(num_frames - 1) * substeps + 1`` states per clip (153 for the walk clip
 with the default 4). For each grid state the features are precomputed from ``mj_kinematics``:
 
 * ``positions`` (B, 3): origins (``data.xpos``) of the compared bodies minus the root origin, in the
@@ -42,8 +37,8 @@ import mujoco
 import numpy as np
 
 from motions import MotionClip, load_model
-from motions.model import ROOT_BODY, body_id
-from motions.rotations import heading_angle, quat_conj, quat_mul, yaw_quat
+from motions.model import ROOT_BODY, body_id, require_free_root
+from motions.rotations import heading_angle, quat_conj, quat_mul, to_heading_frame, yaw_quat
 
 #: Weights of the total pose error (position, rotation, joint), from the seed paper.
 POSITION_WEIGHT = 0.1
@@ -98,8 +93,7 @@ class PoseErrorMetric:
         if int(substeps) < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
         m = self.model
-        if m.njnt < 1 or m.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or m.jnt_qposadr[0] != 0:
-            raise ValueError("PoseErrorMetric needs a model whose first joint is the free root joint")
+        require_free_root(m, "PoseErrorMetric")
         for c in clips:
             if c.qpos.shape[1] != m.nq:
                 raise ValueError(f"clip {c.name} has nq {c.qpos.shape[1]}, the model {m.nq}")
@@ -118,9 +112,7 @@ class PoseErrorMetric:
 
         qpos, clip_index, times = [], [], []
         for ci, c in enumerate(clips):
-            t = np.arange((c.num_frames - 1) * self.substeps + 1) * (c.frame_dt / self.substeps)
-            q, _ = c.sample_batch(t)
-            q[-1] = c.qpos[-1]  # the last grid point is the last frame itself (a loop would wrap it)
+            t, q, _ = c.grid(self.substeps)
             qpos.append(q)
             clip_index.append(np.full(t.size, ci, dtype=np.int64))
             times.append(t)
@@ -163,10 +155,8 @@ class PoseErrorMetric:
         """Features from root origin (N, 3), root quaternion (N, 4), body origins (N, B, 3), hinges (N, J)."""
         root_quat = root_quat / np.linalg.norm(root_quat, axis=-1, keepdims=True)
         heading = heading_angle(root_quat)
-        c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-        rel = body_pos - root_pos[:, None, :]
-        x, y = rel[..., 0], rel[..., 1]
-        positions = np.stack([c * x + s * y, -s * x + c * y, rel[..., 2]], axis=-1)
+        positions = to_heading_frame(body_pos - root_pos[:, None, :], np.cos(heading)[:, None],
+                                     np.sin(heading)[:, None])
         local = quat_mul(quat_conj(yaw_quat(heading)), root_quat)
         local = np.where(local[:, :1] < 0.0, -local, local)
         return PoseFeatures(positions=positions, root_rotation=local,

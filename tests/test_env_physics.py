@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 import motions
-from actors.env import ActionMap, HumanoidEnv, prepare_model
+from actors.env import HumanoidEnv
+from actors.sim_model import ActionMap, prepare_model
 from actors.env_config import EnvConfig
 from actors.vec_env import VecHumanoidEnv
 
@@ -140,15 +141,15 @@ def test_random_actions_stay_finite_and_bounded(config):
         assert np.isfinite(obs).all() and np.isfinite(info["amp_obs"]).all() and np.isfinite(r).all()
         max_qvel = max(max_qvel, float(np.abs(venv.batch.qvel).max()))
         max_pos = max(max_pos, float(np.abs(venv.batch.qpos[:, :3]).max()))
-    stats = venv.stats()
-    assert stats["unstable"] == 0
+    totals = venv.totals()
+    assert totals["unstable"] == 0
     assert max_qvel < 100.0, max_qvel  # ~30 rad/s in practice
     assert max_pos < 20.0, max_pos
     assert int(venv.batch.sims.warning.sum()) == 0  # no MuJoCo warnings/resets
     if config.fall_on_contact:
-        assert stats["falls"] > 0 and stats["truncations"] == 0
+        assert totals["falls"] > 0 and totals["truncations"] == 0
     else:
-        assert stats["falls"] == 0 and stats["truncations"] >= 8  # 300-step episodes ran to the time limit
+        assert totals["falls"] == 0 and totals["truncations"] >= 8  # 300-step episodes ran to the time limit
 
 
 # ------------------------------------------------------------------------------ reference starts
@@ -250,7 +251,7 @@ def test_every_start_state_is_clear_of_the_floor():
     """All precomputed starts (walk and run grids + default pose): lowest point at/above the margin; frames
     that were under it are lifted exactly onto it (run has frames up to ~7 cm under)."""
     import mujoco
-    from actors.env import HumanoidBatch
+    from actors.batch import HumanoidBatch
     b = HumanoidBatch(EnvConfig(motions=("walk", "run")), 1, seed=0)
     st, m = b.starts, b.model
     d = mujoco.MjData(m)
