@@ -1,35 +1,4 @@
-"""AMP discriminator training: adversarial loss, gradient penalty, regularisers, replay.
-
-Role in the data flow
----------------------
-Actors compute the style reward with a *snapshot* of the discriminator
-(:func:`nets.networks.style_reward`) -> the learner combines
-``r_total = w_task * r_task + w_style * r_style`` with the balancer's weights
--> GAE -> PPO update (``learner/ppo.py``) and **this module's discriminator
-update** on the rollout's agent AMP observations vs. demonstration AMP
-observations from the motion clips (both normalised with the learner's AMP
-:class:`nets.normalizer.RunningNormalizer`) -> the new discriminator weights
-are broadcast (:meth:`AMPDiscriminatorTrainer.snapshot`).
-
-Losses (``d = D(x)`` logits; demo = reference motion, agent = policy)
---------------------------------------------------------------------
-* ``lsgan`` (AMP paper): ``0.5 * (mean((d_demo - 1)^2) + mean((d_agent + 1)^2))``.
-* ``bce`` (MimicKit / IsaacGymEnvs): ``0.5 * (BCE(d_demo, 1) + BCE(d_agent, 0))``.
-* gradient penalty on demonstrations: ``gp_weight / 2 * mean ||grad_x D(x_demo)||^2``
-  (paper convention, default ``gp_weight = 10``; IsaacGymEnvs writes
-  ``w * mean||g||^2`` with ``w = 5``, the same penalty).
-* logit regularisation: ``logit_reg_weight * sum(W_last^2)`` (IsaacGymEnvs, 0.05).
-* weight decay: ``weight_decay * sum over all weight matrices of W^2``, an explicit L2
-  term in the loss as IsaacGymEnvs (``disc_weight_decay = 1e-4``), biases excluded.
-Accuracy is the share of logits on the right side of ``d = 0`` (demo ``> 0``, agent ``< 0``);
-it is the decision boundary for both forms (lsgan targets +-1, bce ``sigmoid(0) = 0.5``).
-
-Replay: the agent side of each minibatch is ``1 - replay_fraction`` current
-samples and ``replay_fraction`` samples from :class:`learner.replay.ReplayBuffer`
-(once it has data); the current batch is added to the buffer after the update.
-The buffer holds observations normalised with the statistics at the time they
-were added; the AMP normaliser settles early in training so the drift is small.
-"""
+"""AMP discriminator training: adversarial loss, gradient penalty, regularisers and agent replay."""
 from __future__ import annotations
 
 import copy
@@ -41,7 +10,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from nets.networks import STYLE_REWARD_FORMS, Discriminator, state_to_arrays, style_reward
+from nets.networks import STYLE_REWARD_FORMS, Discriminator, state_to_arrays
 from learner.replay import ReplayBuffer
 from learner.storage import minibatch_indices
 
@@ -141,7 +110,28 @@ def discriminator_accuracy(demo_logits: torch.Tensor, agent_logits: torch.Tensor
 # ---------------------------------------------------------------------------------------------
 
 class AMPDiscriminatorTrainer:
-    """Owns the discriminator's optimiser and the agent replay buffer."""
+    """Trains the discriminator on normalised agent AMP observations vs. demonstration ones; owns its
+    optimiser and the agent replay buffer.
+
+    Losses (``d = D(x)`` logits; demo = reference motion, agent = policy):
+
+    * ``lsgan`` (AMP paper): ``0.5 * (mean((d_demo - 1)^2) + mean((d_agent + 1)^2))``;
+    * ``bce`` (MimicKit / IsaacGymEnvs): ``0.5 * (BCE(d_demo, 1) + BCE(d_agent, 0))``;
+    * gradient penalty on demonstrations: ``gp_weight / 2 * mean ||grad_x D(x_demo)||^2`` (paper
+      convention, default ``gp_weight = 10``; IsaacGymEnvs writes ``w * mean||g||^2`` with ``w = 5``,
+      the same penalty);
+    * logit regularisation: ``logit_reg_weight * sum(W_last^2)`` (IsaacGymEnvs, 0.05);
+    * weight decay: ``weight_decay * sum over all weight matrices of W^2``, an explicit L2 term in the
+      loss as IsaacGymEnvs (``disc_weight_decay = 1e-4``), biases excluded.
+
+    Accuracy is the share of logits on the right side of ``d = 0`` (demo ``> 0``, agent ``< 0``), the
+    decision boundary of both forms (lsgan targets +-1, bce ``sigmoid(0) = 0.5``).
+
+    Replay: the agent side of each minibatch is ``1 - replay_fraction`` current samples and
+    ``replay_fraction`` samples from :class:`learner.replay.ReplayBuffer` (once it has data); the
+    current batch is added to the buffer after the update. The buffer holds observations normalised
+    with the statistics at the time they were added.
+    """
 
     def __init__(self, discriminator: Discriminator, config: AMPConfig | None = None):
         self.disc = discriminator
@@ -207,14 +197,8 @@ class AMPDiscriminatorTrainer:
         stats.update(num_minibatches=n_mb, replay_size=len(self.replay))
         return stats
 
-    @torch.no_grad()
-    def style_reward(self, amp_obs) -> torch.Tensor:
-        """Style reward of normalised AMP observations with the current discriminator."""
-        self.disc.eval()
-        return style_reward(self.disc(self._tensor(amp_obs)), self.config.form)
-
     def snapshot(self) -> dict[str, np.ndarray]:
-        """Discriminator weights as float32 arrays, for broadcasting to the actors."""
+        """Discriminator weights as float32 arrays (``state_to_arrays``), for the actors' broadcast."""
         return state_to_arrays(self.disc)
 
     def state_dict(self, include_replay: bool = True) -> dict:

@@ -1,25 +1,5 @@
-"""Neural networks shared by the rollout actors and the learner.
-
-Role in the data flow
----------------------
-* Rollout actors hold a copy of :class:`ActorCritic` and a snapshot of the
-  :class:`Discriminator`.  Each step they sample ``a ~ pi(.|s)`` with
-  :meth:`ActorCritic.act` (seeded :class:`torch.Generator`, so a rollout is
-  reproducible), keep ``log pi(a|s)`` and ``V(s)`` for PPO, and score the AMP
-  observation with the discriminator snapshot, turning logits into a style
-  reward with :func:`style_reward`.
-* The learner combines ``r_total = w_task * r_task + w_style * r_style`` with the
-  balancer's weights, runs GAE and the PPO update (``learner/ppo.py``) and the
-  discriminator update (``learner/amp.py``), then broadcasts the new weights.
-* Weights travel as ``dict[str, np.ndarray]`` (float32) via
-  :func:`state_to_arrays` / :func:`load_arrays`, so they can be packed with
-  msgpack as raw bytes instead of pickle.
-
-This module lives in ``actors`` because the actors must not import ``learner``;
-the learner imports it from here.  All networks take *normalised* observations
-(see ``actors/normalizer.py``); normalisation is not part of the modules so its
-statistics can be broadcast separately.
-"""
+"""The networks shared by the rollout actors and the learner: policy and critic, discriminator, style reward,
+Gaussian action sampling, and parameters as float32 arrays for the wire."""
 from __future__ import annotations
 
 import math
@@ -38,6 +18,7 @@ __all__ = [
     "Discriminator",
     "STYLE_REWARD_FORMS",
     "style_reward",
+    "gaussian_sample",
     "gaussian_log_prob",
     "gaussian_entropy",
     "state_to_arrays",
@@ -126,6 +107,13 @@ class MLP(nn.Module):
         return forward
 
 
+def gaussian_sample(mean: torch.Tensor, std: torch.Tensor, noise: torch.Tensor,
+                    out: torch.Tensor | None = None) -> torch.Tensor:
+    """Actions of a diagonal Gaussian from standard normal ``noise``: ``mean + std * noise`` as one fused
+    ``addcmul`` (``out`` receives them without allocating). The one sampling rule of every caller."""
+    return torch.addcmul(mean, std, noise, out=out)
+
+
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Log density of a diagonal Gaussian, summed over the last (action) axis."""
     z = (actions - mean) * torch.exp(-log_std)
@@ -172,9 +160,11 @@ class ValueNet(nn.Module):
 class ActorCritic(nn.Module):
     """Holds the :class:`Policy` (``.actor``) and the :class:`ValueNet` (``.critic``).
 
-    ``act`` is what rollout actors call (no gradients); ``evaluate`` is what PPO
-    calls on stored ``(obs, actions)`` (with gradients).  ``log_prob`` is summed
-    over action dimensions; ``value`` has the batch shape.
+    Every network takes *normalised* observations; the normalisers live outside the modules so that
+    their statistics travel on their own. ``act`` samples without gradients; ``evaluate`` is what PPO
+    calls on stored ``(obs, actions)`` (with gradients). ``log_prob`` is summed over action
+    dimensions; ``value`` has the batch shape. (The attribute names are the keys of the checkpoints'
+    ``state_dict``.)
     """
 
     def __init__(self, obs_size: int, action_size: int, hidden: Sequence[int] = (1024, 512),
@@ -184,6 +174,16 @@ class ActorCritic(nn.Module):
         self.obs_size, self.action_size = int(obs_size), int(action_size)
         self.actor = Policy(obs_size, action_size, hidden, activation, init_log_std, learn_std)
         self.critic = ValueNet(obs_size, hidden if critic_hidden is None else critic_hidden, activation)
+
+    @property
+    def log_std(self) -> torch.Tensor:
+        """The policy's state-independent log standard deviation, shape ``(action_size,)``."""
+        return self.actor.log_std
+
+    def mean_snapshot(self) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The action mean of the current weights as :meth:`MLP.snapshot_forward` (inference only, 2-D
+        inputs): what a rollout runs every control step. Build a new one after the weights change."""
+        return self.actor.mean_net.snapshot_forward()
 
     def _as_obs(self, obs) -> torch.Tensor:
         p = self.actor.log_std
@@ -206,7 +206,7 @@ class ActorCritic(nn.Module):
             action = mean
         else:
             noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
-            action = mean + torch.exp(log_std) * noise
+            action = gaussian_sample(mean, torch.exp(log_std), noise)
         return action, gaussian_log_prob(mean, log_std, action), self.critic(obs)
 
     def evaluate(self, obs, actions, *, with_mean: bool = False):
@@ -242,6 +242,14 @@ class Discriminator(nn.Module):
 
     def forward(self, amp_obs: torch.Tensor) -> torch.Tensor:
         return self.logits(self.trunk(amp_obs)).squeeze(-1)
+
+    @torch.no_grad()
+    def style_reward(self, amp_obs: torch.Tensor, form: str, normalizer=None) -> torch.Tensor:
+        """Per-observation style reward :func:`style_reward` ``(D(x), form)`` of AMP observations
+        ``amp_obs`` (float32, ``(..., amp_obs_size)``), normalised with ``normalizer`` first when one is
+        given (a :class:`~nets.normalizer.RunningNormalizer`)."""
+        x = amp_obs if normalizer is None else normalizer.normalize(amp_obs)
+        return style_reward(self(x), form)
 
     def logit_weights(self) -> torch.Tensor:
         return self.logits.weight

@@ -41,7 +41,7 @@ import torch
 
 from actors.env import HumanoidEnv
 from actors.env_config import EnvConfig
-from nets.networks import ActorCritic, Discriminator, style_reward
+from nets.networks import ActorCritic, Discriminator
 from nets.normalizer import RunningNormalizer
 from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from learner.app.config import ConfigError, NetworkConfig, TrainConfig
@@ -198,12 +198,9 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     pose = metric.batch(qpos[finite]) if finite.any() else None
     disc_reward = None
     if discriminator is not None:
-        amp = np.stack(amp_frames)
-        amp = np.nan_to_num(amp, nan=0.0, posinf=0.0, neginf=0.0)
-        x = amp if amp_norm is None else amp_norm.normalize(amp)
-        with torch.no_grad():
-            logits = discriminator(torch.as_tensor(x, dtype=torch.float32))
-            disc_reward = float(style_reward(logits, style_form).mean())
+        amp = np.nan_to_num(np.stack(amp_frames), nan=0.0, posinf=0.0, neginf=0.0)
+        amp = torch.as_tensor(amp, dtype=torch.float32)
+        disc_reward = float(discriminator.style_reward(amp, style_form, normalizer=amp_norm).mean())
 
     n = int(episodes)
     fall_rate = terminated_eps / n
