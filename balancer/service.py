@@ -1,49 +1,5 @@
-"""The reward balancer as a named Ray actor.
-
-Where this sits in the data flow: rollout actors send raw mean |r_task| /
-|r_style| magnitude reports (``messages.RewardReport``, msgpack-encoded)
-*directly* to this service with ``handle.report.remote(bytes)`` -- not through
-the learner. The learner calls ``step(s)`` once per iteration, gets the encoded
-``WeightsUpdate`` back and broadcasts it with the policy (one ``ray.put`` that
-every actor reads); the learner multiplies the rewards by exactly those
-weights, so the weights an actor holds, the weights in its report's
-``weights_version`` and the weights the learner applies are the same object.
-
-Pieces:
-
-- :class:`BalancerService`: a plain class (testable without Ray) around a
-  :class:`~balancer.core.RewardBalancer`, with duplicate detection, rejection
-  accounting, Prometheus metrics (:mod:`balancer.metrics`) and save/restore.
-- :func:`start_balancer` / :func:`get_balancer`: create the named Ray actor
-  (``num_cpus=0``: it reserves no CPU slot, it is mostly idle) / look it up.
-
-Reports (``report``) never raise: each call returns ``"accepted"``,
-``"duplicate"`` or ``"rejected:<reason>"`` (reasons in
-:data:`balancer.metrics.REJECT_REASONS`), logs what it refused (rate-limited)
-and counts it. A rejected or duplicate report is never applied. One bad report
-therefore cannot crash an actor's sample loop, whether it waits for the reply
-or not.
-
-Duplicates: **per-actor sequence numbers must be strictly increasing** (the
-rollout actor numbers its reports 1, 2, 3, ...). The service keeps the highest
-``seq`` accepted from each ``actor_id``; a report whose ``seq`` is at or below
-it is a duplicate (a retry, or a resend after a restart) and is ignored. Ray
-runs the tasks one caller submits to an actor in submission order, so an
-in-order stream is never misread as duplicates. Skipped numbers are counted as
-``missing`` (reports lost on the way). Consequence: an actor that restarts
-must either keep numbering where it stopped or use a new ``actor_id`` (e.g.
-with an incarnation suffix); restarting at seq 1 under the old id makes every
-report a duplicate until it passes its old highest seq.
-
-Restarts: ``state_dict()`` holds the core state, the highest seq per actor and
-the counters; the learner saves it in its checkpoints and passes it back with
-``start_balancer(..., state=...)`` on resume or after the actor died. The
-actor is created with ``max_restarts=0`` by default on purpose: Ray would
-restart it by re-running the constructor with its *creation* arguments, which
-silently rolls the moving averages, weights version and seen sequence numbers
-back to the state it was first given. The learner, which owns the
-checkpoints, recreates it instead.
-"""
+"""The reward balancer service: :class:`BalancerService` (a plain class, testable without Ray) and the
+named Ray actor made of it (:func:`start_balancer`, :func:`get_balancer`)."""
 from __future__ import annotations
 
 import logging
@@ -55,6 +11,7 @@ import msgpack
 import ray
 
 from protocol.messages import REWARD_REPORT_SCHEMA, decode_report, encode_weights
+from protocol.records import ReportAck
 from protocol.wire import WireError
 
 from .config import BalancerConfig, BalancerError
@@ -103,8 +60,27 @@ def _classify_wire_error(data: Any) -> str:
 
 
 class BalancerService:
-    """The balancer service (see the module docstring). Not thread-safe: as a
-    Ray actor it runs one call at a time.
+    """A :class:`~balancer.core.RewardBalancer` fed with encoded ``RewardReport`` messages, with
+    duplicate detection, rejection accounting, Prometheus metrics (:mod:`balancer.metrics`) and
+    save/restore. Not thread-safe: as a Ray actor it runs one call at a time.
+
+    Reports (``report``) never raise: each returns a :class:`~protocol.records.ReportAck` whose
+    ``outcome`` is "accepted", "duplicate" or "rejected:<reason>" (reasons in
+    :data:`balancer.metrics.REJECT_REASONS`); refusals are logged (rate-limited) and counted, and are
+    never applied. One bad report therefore cannot crash an actor's sample loop.
+
+    Duplicates: per-actor sequence numbers must be strictly increasing. The service keeps the highest
+    ``seq`` accepted from each ``actor_id``; a report at or below it is a duplicate (a retry, or a
+    resend after a restart) and is ignored. Ray runs the tasks one caller submits to an actor in
+    submission order, so an in-order stream is never misread as duplicates. Skipped numbers are
+    counted as ``missing``. An actor that restarts must keep numbering where it stopped or use a new
+    ``actor_id``.
+
+    Restarts: ``state_dict()`` holds the core state, the highest seq per actor and the counters;
+    ``start_balancer(..., state=...)`` starts from one. The actor is created with ``max_restarts=0``
+    by default on purpose: Ray would restart it with its *creation* arguments, silently rolling the
+    moving averages, weights version and seen sequence numbers back to the state it was first given.
+    Whoever holds the state (the learner's :class:`balancer.client.BalancerClient`) recreates it.
 
     config:          a BalancerConfig, or its ``to_dict()``.
     metrics_host/port: serve ``/metrics`` there (port 0: any free port); port
@@ -146,9 +122,9 @@ class BalancerService:
             logger.info("balancer metrics on %s", self.metrics_address())
 
     # ----------------------------------------------------------------- reports
-    def report(self, message: bytes) -> str:
-        """Apply one encoded ``RewardReport``. Returns "accepted", "duplicate" or
-        "rejected:<reason>"; never raises."""
+    def report(self, message: bytes) -> ReportAck:
+        """Apply one encoded ``RewardReport``; never raises. The ack's outcome is "accepted",
+        "duplicate" or "rejected:<reason>", its moving averages those right after this report."""
         start = time.perf_counter()
         try:
             outcome = self._report(message)
@@ -159,7 +135,8 @@ class BalancerService:
         self._handled += 1
         self._report_seconds += elapsed
         self.metrics.add_report_seconds(elapsed)
-        return outcome
+        core = self._core
+        return ReportAck(outcome, core.ma_task, core.ma_style, core.reports_accepted)
 
     def _report(self, message: Any) -> str:
         try:
@@ -210,7 +187,7 @@ class BalancerService:
     # -------------------------------------------------------------------- steps
     def step(self, learner_step: int) -> bytes:
         """Move to learner step ``learner_step`` (refreshing the weights if due)
-        and return the published weights, encoded (``messages.encode_weights``).
+        and return the published weights, encoded (``protocol.messages.encode_weights``).
         Raises BalancerError for a bad or backwards step: that is a learner bug."""
         self._core.step(learner_step)
         self.metrics.update_from(self._core)
@@ -336,13 +313,14 @@ def start_balancer(config: BalancerConfig | Mapping[str, Any] | None = None, nam
                    state: Mapping[str, Any] | None = None, detached: bool = False, *,
                    metrics_host: str = "127.0.0.1", max_version_lag: int | None = None,
                    max_restarts: int = 0, wait: bool = True):
-    """Create the named balancer actor and return its handle.
+    """Create the named balancer actor and return its handle. It reserves no CPU slot
+    (``num_cpus=0``): it is mostly idle.
 
     The config and ``state`` are validated here first, so a bad one raises
     BalancerError in the caller. A live actor of the same name is an error
     (ValueError from Ray): there is one balancer per run. ``detached=True``
-    makes it outlive the driver. ``max_restarts=0`` (default): see the module
-    docstring. ``wait`` (default True) returns only once the actor is up (its
+    makes it outlive the driver. ``max_restarts=0`` (default): see
+    :class:`BalancerService`. ``wait`` (default True) returns only once the actor is up (its
     metrics port bound); a failure to start raises here.
     """
     cfg = _as_config(config)

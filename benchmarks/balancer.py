@@ -1,46 +1,4 @@
-"""Cost of the balancer service on the rollout path, measured with real Ray actors.
-
-Where this sits in the data flow: rollout actors send raw mean |r_task| /
-|r_style| magnitude reports directly to the balancer service
-(``balancer.service``); the learner calls ``step(s)`` each iteration and
-broadcasts the weights with the policy (one ``ray.put``, read by every actor);
-the learner multiplies the rewards by exactly those weights. This benchmark
-times those two paths. It is called by the project's CLI (``phased-amp bench
-balancer``), which does the printing.
-
-Set-up: the service actor plus two small reporter actors (stand-ins for rollout
-actors) on one node. Ray is started with ``num_cpus=2`` if it is not running
-already, and shut down afterwards only in that case. Figures (flat floats):
-
-- ``balancer_reports_per_s``: reports accepted by the service per second from
-  the 2 actors together, each keeping ``in_flight`` reports outstanding
-  (msgpack decode, dedupe, EMA and metrics included);
-  ``balancer_reports_per_s_sync``: the same with each actor awaiting every reply.
-- ``balancer_report_cost_ms``: service-side time per report, inside
-  ``BalancerService.report`` (without Ray's own per-task overhead);
-  ``balancer_report_roundtrip_ms``: actor-side round trip per awaited report;
-  ``balancer_report_encode_ms``: actor-side encode; ``balancer_report_submit_ms``:
-  actor-side cost of a fire-and-forget ``report.remote`` (what the rollout
-  actor pays, since it does not wait for the reply).
-- ``balancer_refresh_to_last_actor_ms`` (median over ``refreshes``; ``_p90`` too):
-  from the learner calling ``step`` at a refresh step until the last of the 2
-  actors has decoded the new version from the one ``ray.put`` object, i.e. the
-  project's mechanism: ``step`` -> encoded weights -> ``ray.put`` once -> each
-  actor's ``receive(ref)`` (the ref is a top-level argument, resolved by Ray as
-  for ``RolloutWorker.sample``). The actors record ``time.perf_counter()``
-  (CLOCK_MONOTONIC, shared by the processes of one Linux host). The actors are
-  idle here; in a run the broadcast also waits for an actor's current batch.
-  ``balancer_step_roundtrip_ms``: the ``step`` call alone.
-- ``balancer_report_fraction_of_batch``: (encode + awaited round trip) / the
-  time of the batch one report describes, ``batch_transitions /
-  env_steps_per_s`` (defaults 2048 transitions at 5000 env steps/s = 0.41 s;
-  for scale, a batch of 16 envs x 64 steps at ~5k steps/s is ~0.2 s, and the
-  shipped ``RolloutWorker`` default of 16 x 32 is ~0.1 s). Target: < 1 %
-  (``TARGET_REPORT_FRACTION``). ``balancer_report_fraction_of_batch_async``:
-  the same with encode + fire-and-forget submit. ``balancer_batch_ms`` is the
-  batch time used.
-- ``balancer_reports_not_accepted``: replies other than "accepted" (must be 0).
-"""
+"""Cost of the balancer service on the rollout path (reports, refreshes), measured with real Ray actors."""
 from __future__ import annotations
 
 import os
@@ -87,7 +45,7 @@ class _Reporter:
             t0 = time.perf_counter()
             msg = self._message()
             t1 = time.perf_counter()
-            reply = ray.get(self.balancer.report.remote(msg))
+            reply = ray.get(self.balancer.report.remote(msg)).outcome
             t2 = time.perf_counter()
             encode_s += t1 - t0
             roundtrip_s += t2 - t1
@@ -106,13 +64,13 @@ class _Reporter:
         while time.perf_counter() - start < seconds:
             if len(pending) >= in_flight:
                 done, pending = ray.wait(pending, num_returns=1)
-                bad += sum(r != "accepted" for r in ray.get(done))
+                bad += sum(r.outcome != "accepted" for r in ray.get(done))
             msg = self._message()
             t0 = time.perf_counter()
             pending.append(self.balancer.report.remote(msg))
             submit_s += time.perf_counter() - t0
             n += 1
-        bad += sum(r != "accepted" for r in ray.get(pending))
+        bad += sum(r.outcome != "accepted" for r in ray.get(pending))
         return {"n": n, "bad": bad, "elapsed": time.perf_counter() - start, "submit_s": submit_s}
 
     def receive(self, data: bytes) -> tuple[int, float]:
@@ -124,7 +82,41 @@ class _Reporter:
 def run_benchmark(seconds: float = 2.0, batch_transitions: int = BATCH_TRANSITIONS,
                   env_steps_per_s: float = ENV_STEPS_PER_S, refreshes: int = 50,
                   in_flight: int = 8) -> dict[str, float]:
-    """Time the report and refresh paths for ``seconds`` each (see the module docstring)."""
+    """Time the report and refresh paths for ``seconds`` each.
+
+    Set-up: the service actor plus two small reporter actors (stand-ins for rollout
+    actors) on one node. Ray is started with ``num_cpus=2`` if it is not running
+    already, and shut down afterwards only in that case. Figures (flat floats):
+
+    - ``balancer_reports_per_s``: reports accepted by the service per second from
+      the 2 actors together, each keeping ``in_flight`` reports outstanding
+      (msgpack decode, dedupe, EMA and metrics included);
+      ``balancer_reports_per_s_sync``: the same with each actor awaiting every reply.
+    - ``balancer_report_cost_ms``: service-side time per report, inside
+      ``BalancerService.report`` (without Ray's own per-task overhead);
+      ``balancer_report_roundtrip_ms``: actor-side round trip per awaited report;
+      ``balancer_report_encode_ms``: actor-side encode; ``balancer_report_submit_ms``:
+      actor-side cost of a fire-and-forget ``report.remote`` (what the rollout
+      actor pays, since it does not wait for the reply).
+    - ``balancer_refresh_to_last_actor_ms`` (median over ``refreshes``; ``_p90`` too):
+      from the learner calling ``step`` at a refresh step until the last of the 2
+      actors has decoded the new version from one ``ray.put`` object: ``step`` ->
+      encoded weights -> ``ray.put`` once -> each actor's ``receive(ref)`` (the ref
+      is a top-level argument, resolved by Ray as for ``RolloutWorker.sample``; in a
+      run the version travels inside the learner's broadcast). The actors record ``time.perf_counter()``
+      (CLOCK_MONOTONIC, shared by the processes of one Linux host). The actors are
+      idle here; in a run the broadcast also waits for an actor's current batch.
+      ``balancer_step_roundtrip_ms``: the ``step`` call alone.
+    - ``balancer_report_fraction_of_batch``: (encode + awaited round trip) / the
+      time of the batch one report describes, ``batch_transitions /
+      env_steps_per_s`` (defaults 2048 transitions at 5000 env steps/s = 0.41 s;
+      for scale, a batch of 16 envs x 64 steps at ~5k steps/s is ~0.2 s, and the
+      shipped ``RolloutWorker`` default of 16 x 32 is ~0.1 s). Target: < 1 %
+      (``TARGET_REPORT_FRACTION``). ``balancer_report_fraction_of_batch_async``:
+      the same with encode + fire-and-forget submit. ``balancer_batch_ms`` is the
+      batch time used.
+    - ``balancer_reports_not_accepted``: replies other than "accepted" (must be 0).
+    """
     started = not ray.is_initialized()
     if started:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")

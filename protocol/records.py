@@ -1,4 +1,4 @@
-"""The balancer's two message records as plain dataclasses (stdlib only, so the balancer core stays pure Python)."""
+"""The balancer's message records as plain dataclasses (stdlib only, so the balancer core stays pure Python)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,3 +31,15 @@ class Weights:
     version: int
     phase: str
     step: int
+
+
+@dataclass(frozen=True)
+class ReportAck:
+    """The balancer's answer to one report: ``outcome`` ("accepted", "duplicate" or
+    "rejected:<reason>") and the moving averages and accepted-report count right after handling it.
+    ``reports_accepted`` orders the acks of reports sent side by side: the highest is the last applied."""
+
+    outcome: str
+    ma_task: float
+    ma_style: float
+    reports_accepted: int

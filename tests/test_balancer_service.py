@@ -11,6 +11,7 @@ from conftest import prometheus_query
 
 from balancer import BalancerConfig, BalancerError, Weights
 from protocol.messages import RewardReport, decode_weights, encode_report, encode_weights
+from balancer.client import BalancerClient
 from balancer.service import BalancerService, get_balancer, start_balancer
 
 approx = pytest.approx
@@ -47,7 +48,7 @@ def _reporter_class():
             from protocol.messages import RewardReport, encode_report
 
             msg = encode_report(RewardReport(self.actor_id, seq, task, style, 512, 0))
-            return ray.get(self.balancer.report.remote(msg))
+            return ray.get(self.balancer.report.remote(msg)).outcome
 
         def send(self, magnitudes):
             replies = []
@@ -163,10 +164,10 @@ MALFORMED = [
 
 def test_malformed_reports_are_rejected_by_reason_and_never_applied(balancer):
     name, handle = balancer()
-    assert ray.get(handle.report.remote(report("a", 1, 0.4, 0.2))) == "accepted"
+    assert ray.get(handle.report.remote(report("a", 1, 0.4, 0.2))).outcome == "accepted"
     before = ray.get(handle.state_dict.remote())
     replies = ray.get([handle.report.remote(msg) for msg, _ in MALFORMED])
-    assert replies == [f"rejected:{reason}" for _, reason in MALFORMED]
+    assert [r.outcome for r in replies] == [f"rejected:{reason}" for _, reason in MALFORMED]
     after = ray.get(handle.state_dict.remote())
     assert after["balancer"] == before["balancer"]
     assert after["seen"] == before["seen"] == {"a": 1}
@@ -176,18 +177,29 @@ def test_malformed_reports_are_rejected_by_reason_and_never_applied(balancer):
     assert after["counters"] == {**before["counters"], "rejected": expected}
     assert expected == {"decode": 4, "kind": 1, "schema": 5, "value": 5, "stale": 0, "internal": 0}
     # the actor survived all of it, and seq 3 (used by rejected reports only) is still free
-    assert ray.get(handle.report.remote(report("a", 3, 0.8, 0.6))) == "accepted"
+    assert ray.get(handle.report.remote(report("a", 3, 0.8, 0.6))).outcome == "accepted"
     assert ray.get(handle.stats.remote())["ma_task"] == approx(0.6)
+
+
+def test_the_ack_carries_the_moving_averages_after_its_report():
+    svc = BalancerService(CONFIG)
+    acks = [svc.report(msg) for msg in (report("a", 1, 0.4, 0.2), report("b", 1, 0.8, 0.6), b"garbage",
+                                        report("a", 1, 9.0, 9.0))]
+    assert [a.outcome for a in acks] == ["accepted", "accepted", "rejected:decode", "duplicate"]
+    assert [(a.ma_task, a.ma_style, a.reports_accepted) for a in acks] == [
+        (0.4, 0.2, 1), (approx(0.6), approx(0.4), 2), (approx(0.6), approx(0.4), 2), (approx(0.6), approx(0.4), 2)]
+    stats = svc.stats()
+    assert (acks[-1].ma_task, acks[-1].ma_style) == (stats["ma_task"], stats["ma_style"])
 
 
 def test_stale_reports_rejected_only_when_a_lag_is_set():
     svc = BalancerService(BalancerConfig(schedule="ema", update_interval=1), max_version_lag=1)
     for s in range(3):
         svc.step(s)  # published version 3
-    assert svc.report(report("a", 1, 0.1, 0.1, version=1)) == "rejected:stale"
-    assert svc.report(report("a", 1, 0.1, 0.1, version=2)) == "accepted"
-    assert svc.report(report("a", 2, 0.1, 0.1, version=9)) == "accepted"  # newer than published: after a restore
-    assert BalancerService(CONFIG).report(report("a", 1, 0.1, 0.1, version=0)) == "accepted"
+    assert svc.report(report("a", 1, 0.1, 0.1, version=1)).outcome == "rejected:stale"
+    assert svc.report(report("a", 1, 0.1, 0.1, version=2)).outcome == "accepted"
+    assert svc.report(report("a", 2, 0.1, 0.1, version=9)).outcome == "accepted"  # newer than published: after a restore
+    assert BalancerService(CONFIG).report(report("a", 1, 0.1, 0.1, version=0)).outcome == "accepted"
 
 
 def test_step_errors_reach_the_learner(balancer):
@@ -220,8 +232,8 @@ def test_state_round_trip_gives_identical_future_weights_and_keeps_seen_seqs():
     assert new.state_dict() == ref.state_dict()
     assert new.latest() == ref.latest()
     # already-seen seqs stay duplicates after the restore
-    assert new.report(report("a", 2, 9.0, 9.0)) == "duplicate"
-    assert ref.report(report("a", 2, 9.0, 9.0)) == "duplicate"
+    assert new.report(report("a", 2, 9.0, 9.0)).outcome == "duplicate"
+    assert ref.report(report("a", 2, 9.0, 9.0)).outcome == "duplicate"
     assert feed(new, SECOND, [10, 15, 20]) == feed(ref, SECOND, [10, 15, 20])
     run_totals = lambda svc: {k: v for k, v in svc.stats().items()  # noqa: E731
                               if k not in ("reports_handled", "report_seconds")}
@@ -244,7 +256,8 @@ def test_weights_continue_after_actor_kill_and_restore(balancer):
     ref = BalancerService(CONFIG)  # the uninterrupted run
     name, handle = balancer()
     for msg in FIRST:
-        assert ray.get(handle.report.remote(msg)) == ref.report(msg) == "accepted"
+        got, want = ray.get(handle.report.remote(msg)), ref.report(msg)
+        assert got == want and got.outcome == "accepted"
     assert ray.get(handle.step.remote(0)) == ref.step(0)
     saved = ray.get(handle.state_dict.remote())  # what the learner checkpoints
 
@@ -252,15 +265,40 @@ def test_weights_continue_after_actor_kill_and_restore(balancer):
     wait_gone(name)
     handle = start_balancer(CONFIG, name=name, state=saved)
     assert ray.get(handle.latest.remote()) == ref.latest()
-    assert ray.get(handle.report.remote(FIRST[-1])) == "duplicate"  # a retry of a pre-kill report
+    assert ray.get(handle.report.remote(FIRST[-1])).outcome == "duplicate"  # a retry of a pre-kill report
     got, want = [], []
     for s, msg in zip((10, 20, 30), SECOND):
-        assert ray.get(handle.report.remote(msg)) == ref.report(msg) == "accepted"
+        ack, ref_ack = ray.get(handle.report.remote(msg)), ref.report(msg)
+        assert ack == ref_ack and ack.outcome == "accepted"
         got.append(decode_weights(ray.get(handle.step.remote(s))))
         want.append(decode_weights(ref.step(s)))
     assert got == want
     assert [w.version for w in got] == [2, 3, 4]
     assert ray.get(handle.stats.remote())["ma_task"] == ref.stats()["ma_task"]
+
+
+def test_client_settles_a_steps_reports_and_restarts_from_its_journal(ray_local):
+    """The client returns the ack of the last report applied, and a service restarted after a crash
+    between checkpoints continues exactly as the uninterrupted one."""
+    ref = BalancerService(CONFIG)
+    client = BalancerClient(CONFIG, f"balancer-test-{uuid.uuid4().hex[:8]}")
+    try:
+        for s, msgs in ((0, FIRST), (1, SECOND)):
+            assert client.step(s) == decode_weights(ref.step(s))
+            ack = client.settle(msgs, [client.handle.report.remote(m) for m in msgs])
+            assert ack == [ref.report(m) for m in msgs][-1]
+        saved = client.state_dict()
+        assert saved == ref.state_dict()
+        assert client.step(2) == decode_weights(ref.step(2))
+        msg = report("a", 4, 0.3, 0.3)
+        ack = client.settle([msg], [client.handle.report.remote(msg)])
+        assert ack == ref.report(msg)
+        ray.kill(client.handle, no_restart=True)
+        assert client.step(10) == decode_weights(ref.step(10))  # restarted: the saved state + the journal
+        assert client.restarts == 1
+        assert ray.get(client.handle.state_dict.remote()) == ref.state_dict()
+    finally:
+        client.close()
 
 
 def test_one_balancer_per_name(balancer):

@@ -45,7 +45,7 @@ def test_two_actors_batches_versions_and_reports(ray_local):
         codec = make_codec()
         ref = ray.put(_broadcast(codec, sizes, version=7, weights_version=3))
         results = ray.get([a.sample.remote(ref) for a in actors])
-        assert [ray.get(ack) for _, ack in results] == ["accepted", "accepted"]
+        assert [ray.get(ack).outcome for _, ack in results] == ["accepted", "accepted"]
         batches = [codec.decode(data, expect="trajectory") for data, _ in results]
         for i, b in enumerate(batches):
             assert b["actor_id"] == f"a{i}" and b["seq"] == 1
