@@ -1,44 +1,41 @@
-"""The rollout actor: runs N humanoid envs with the current policy and returns one trajectory batch.
-
-Data flow: learner ``broadcast`` (policy, discriminator, normalisers, weights; one ``ray.put``) ->
-**RolloutWorker.sample** -> (a) a ``trajectory`` batch back to the learner, (b) a ``RewardReport``
-of the batch's raw reward magnitudes (mean |r_task|, mean |r_style|, count) sent straight to the
-balancer service, not through the learner.
-
-The style reward is computed here, with the discriminator snapshot of the broadcast, so the batch
-already holds both raw rewards; the learner combines them with the balancer's weights. An actor
-never samples with a mix of versions: a broadcast is decoded and validated whole before any of it
-is loaded, and a batch records the three versions it was made under.
-
-``RolloutWorker`` is a plain class (usable and testable without Ray); ``RolloutActor`` is its Ray
-actor form.
-"""
+"""The rollout actor: runs N humanoid envs with the broadcast policy, reports the batch's raw reward
+magnitudes to the balancer and returns the trajectory batch with the report it sent."""
 from __future__ import annotations
 
 import time
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 import ray
 import torch
 
-from nets.networks import ActorCritic, Discriminator, gaussian_log_prob, load_arrays, style_reward
+from nets.networks import (STYLE_REWARD_FORMS, ActorCritic, Discriminator, gaussian_log_prob, gaussian_sample,
+                           load_arrays)
 from nets.normalizer import RunningNormalizer
-from protocol.messages import encode_report, make_codec, report_of_batch, unpack_normalizer
+from protocol.messages import encode_report, make_codec, unpack_normalizer
+from protocol.records import RewardReport
 
 from .env_config import EnvConfig
 from .vec_env import VecHumanoidEnv
 
 
 # Ray settings for this data flow, for whoever starts Ray (the learner's local mode, the benchmark, the
-# tests; deploy/cluster.yaml passes the same to ``ray start --head``). A trajectory batch (1.2 MB at
-# the default preset) goes back to the caller inside the reply instead of through the object store:
-# the raylet's CPU share fell from 3.2 to 1.4 % and 2 actors sampled 1.8 % more (5 alternating pairs
-# of ``phased-amp bench actors``, scaling_2_actors median 1.816 -> 1.849). Larger objects still use
-# the object store.
+# tests; deploy/cluster.yaml passes the same to ``ray start --head``): a trajectory batch (about 1 MB at
+# the default preset) goes back to the caller inside the reply instead of through the object store.
 def ray_system_config() -> dict[str, Any]:
     """A fresh dict each call: ``ray.init(_system_config=...)`` adds its own keys to the one it is given."""
     return {"max_direct_call_object_size": 8 * 1024 * 1024}
+
+
+class Sample(NamedTuple):
+    """What :meth:`RolloutWorker.sample` returns: the encoded ``trajectory``, the encoded
+    ``reward_report`` of the batch exactly as sent to the balancer, and the ref of the balancer's
+    :class:`~protocol.records.ReportAck` (None without a balancer)."""
+
+    trajectory: bytes
+    report: bytes
+    ack: Any
+
 
 #: The batch's ``episodes`` figures and the VecHumanoidEnv totals they are differences of.
 _EPISODE_TOTALS = {"episodes": "episodes", "length_sum": "episode_steps", "falls": "falls",
@@ -47,28 +44,35 @@ _EPISODE_TOTALS = {"episodes": "episodes", "length_sum": "episode_steps", "falls
 
 
 class RolloutWorker:
-    """One actor's envs, policy and discriminator snapshot (see module docstring)."""
+    """One actor's envs, policy and discriminator snapshot.
+
+    A broadcast is decoded and validated whole before any of it is loaded, so an actor never samples
+    with a mix of versions; a batch records the ``policy_version`` (policy, discriminator, style form
+    and normalisers) and the ``weights_version`` it was made under. The style reward is computed
+    here with the broadcast discriminator, so a batch holds both raw rewards. ``RolloutActor`` is the
+    Ray actor form of this class.
+    """
 
     def __init__(self, actor_id: str, env_config: dict, num_envs: int = 16, horizon: int = 32, seed: int = 0,
                  policy_hidden: Sequence[int] = (256, 256), disc_hidden: Sequence[int] = (256, 256),
-                 activation: str = "relu", init_log_std: float = -1.0, style_form: str = "lsgan",
+                 activation: str = "relu", init_log_std: float = -1.0,
                  balancer_name: str | None = None, balancer_namespace: str | None = None,
                  torch_threads: int = 1):
         torch.set_num_threads(torch_threads)
         self.actor_id = actor_id
         self.horizon = int(horizon)
-        self.style_form = style_form
         self.codec = make_codec()
         self.env = VecHumanoidEnv(EnvConfig.from_dict(env_config), num_envs=num_envs, seed=seed)
         self.obs_size, self.action_size = self.env.observation_size, self.env.action_size
         self.amp_obs_size = self.env.amp_obs_size
         self.policy = ActorCritic(self.obs_size, self.action_size, policy_hidden, activation, init_log_std)
         self.disc = Discriminator(self.amp_obs_size, disc_hidden, activation)
+        self.style_form: str | None = None
         self.obs_norm = RunningNormalizer(self.obs_size)
         self.amp_norm = RunningNormalizer(self.amp_obs_size)
-        self._policy_mean = self.policy.actor.mean_net.snapshot_forward()
+        self._policy_mean = self.policy.mean_snapshot()
         self.generator = torch.Generator().manual_seed(int(seed))
-        self.versions = (-1, -1, -1)
+        self.versions = (-1, -1)  # (policy_version, weights_version) of the applied broadcast
         self._applied_broadcast: bytes | None = None
         self.seq = 0
         self._balancer = None
@@ -89,17 +93,20 @@ class RolloutWorker:
         """Forget the cached balancer handle (the learner restarted the service under the same name)."""
         self._balancer = None
 
-    def load_broadcast(self, data: bytes) -> tuple[int, int, int]:
-        """Decode and apply a broadcast; nothing is applied unless all of it is valid.
+    def load_broadcast(self, data: bytes) -> tuple[int, int]:
+        """Decode and apply a broadcast; nothing is applied unless all of it is valid. Returns
+        ``(policy_version, weights_version)``.
 
         The learner hands every batch of a step the same broadcast: a message equal, byte for byte, to
-        the one applied last is not decoded again (comparing costs a tenth of decoding)."""
+        the one applied last is not decoded again (comparing is far cheaper than decoding)."""
         if self._applied_broadcast is not None and data == self._applied_broadcast:
             return self.versions
         msg = self.codec.decode(data, expect="broadcast")
-        versions = (msg["policy_version"], msg["disc_version"], msg["weights_version"])
+        versions = (msg["policy_version"], msg["weights_version"])
         if versions == self.versions:
             return versions
+        if msg["style_form"] not in STYLE_REWARD_FORMS:
+            raise ValueError(f"broadcast style_form {msg['style_form']!r} is not one of {STYLE_REWARD_FORMS}")
         obs_norm, amp_norm = RunningNormalizer(self.obs_size), RunningNormalizer(self.amp_obs_size)
         obs_norm.load_state_dict(unpack_normalizer(msg["obs_norm"]))
         amp_norm.load_state_dict(unpack_normalizer(msg["amp_norm"]))
@@ -110,8 +117,8 @@ class RolloutWorker:
         except ValueError:
             self.policy.load_state_dict(policy_before)
             raise
-        self.obs_norm, self.amp_norm = obs_norm, amp_norm
-        self._policy_mean = self.policy.actor.mean_net.snapshot_forward()
+        self.obs_norm, self.amp_norm, self.style_form = obs_norm, amp_norm, msg["style_form"]
+        self._policy_mean = self.policy.mean_snapshot()
         self.versions = versions
         self._applied_broadcast = bytes(data)  # a copy only if the caller passed a mutable buffer
         return versions
@@ -130,15 +137,16 @@ class RolloutWorker:
         self.obs = obs.copy()
         self.seq = int(state["seq"])
         self.generator.set_state(torch.from_numpy(np.array(state["generator"], dtype=np.uint8)))
-        self.versions = (-1, -1, -1)
+        self.versions = (-1, -1)
         self._applied_broadcast = None
 
     # ------------------------------------------------------------------ sampling
-    def sample(self, broadcast: bytes) -> tuple[bytes, Any]:
-        """Roll out ``horizon`` steps of every env; returns (encoded trajectory, balancer ack ref or None)."""
+    def sample(self, broadcast: bytes) -> Sample:
+        """Roll out ``horizon`` steps of every env with ``broadcast``; report the batch's mean |r_task|
+        and mean |r_style| to the balancer (if any) and return the :class:`Sample`."""
         start = time.perf_counter()
         physics_before = self.env.batch.physics_seconds
-        policy_version, disc_version, weights_version = self.load_broadcast(broadcast)
+        policy_version, weights_version = self.load_broadcast(broadcast)
         T, N = self.horizon, self.env.num_envs
         obs_buf = np.empty((T, N, self.obs_size), np.float32)
         norm_buf = np.empty((T, N, self.obs_size), np.float32)  # the policy's (normalised) inputs
@@ -158,12 +166,12 @@ class RolloutWorker:
         # calls, not their arithmetic, are what costs at N = 16-32).
         with torch.inference_mode():
             noise = torch.randn((T, N, self.action_size), generator=self.generator)
-            std = torch.exp(policy.actor.log_std)
+            std = torch.exp(policy.log_std)
             actions, means = torch.from_numpy(act_buf), torch.from_numpy(mean_buf)
             for t in range(T):
                 obs_buf[t] = obs
                 means[t] = policy_mean(torch.from_numpy(obs_norm.normalize(obs, out=norm_buf[t])))
-                torch.addcmul(means[t], std, noise[t], out=actions[t])
+                gaussian_sample(means[t], std, noise[t], out=actions[t])
                 obs, reward, terminated, truncated, info = env.step(act_buf[t])
                 task_buf[t] = reward
                 amp_buf[t] = info["amp_obs"]
@@ -176,36 +184,36 @@ class RolloutWorker:
             # Episodes that ended in this batch, from the env's running totals.
             episodes = {key: float(totals[total] - totals_before[total]) for key, total in _EPISODE_TOTALS.items()}
 
-            logp_buf = gaussian_log_prob(means, policy.actor.log_std, actions).numpy()
+            logp_buf = gaussian_log_prob(means, policy.log_std, actions).numpy()
             val_buf = policy.critic(torch.from_numpy(norm_buf.reshape(T * N, -1))).reshape(T, N).numpy()
-            logits = self.disc(self.amp_norm.normalize(torch.from_numpy(amp_buf.reshape(T * N, -1))))
-            style = style_reward(logits, self.style_form).reshape(T, N).numpy().astype(np.float32)
+            style = self.disc.style_reward(torch.from_numpy(amp_buf.reshape(T * N, -1)), self.style_form,
+                                           normalizer=self.amp_norm)
+            style = style.reshape(T, N).numpy().astype(np.float32)
             final_values = np.zeros((T, N), np.float32)
             if trunc_buf.any():
                 final_values[trunc_buf] = policy.value(obs_norm.normalize(final_obs[trunc_buf])).numpy()
             last_values = policy.value(obs_norm.normalize(obs)).numpy().astype(np.float32)
         if not (np.all(np.isfinite(style)) and np.all(np.isfinite(task_buf))):
             raise FloatingPointError(f"actor {self.actor_id}: non-finite rewards under policy version "
-                                     f"{policy_version} / discriminator version {disc_version}")
+                                     f"{policy_version}")
 
         self.seq += 1
-        task_abs, style_abs = float(np.abs(task_buf).mean()), float(np.abs(style).mean())
         payload = {
             "actor_id": self.actor_id, "seq": self.seq, "policy_version": policy_version,
-            "disc_version": disc_version, "weights_version": weights_version,
+            "weights_version": weights_version,
             "obs": obs_buf, "actions": act_buf, "log_probs": logp_buf, "values": val_buf,
             "task_rewards": task_buf, "style_rewards": style, "amp_obs": amp_buf,
             "terminated": term_buf, "truncated": trunc_buf, "final_values": final_values,
-            "last_values": last_values, "task_abs_mean": task_abs, "style_abs_mean": style_abs,
-            "episodes": episodes, "sample_seconds": time.perf_counter() - start,
+            "last_values": last_values, "episodes": episodes, "sample_seconds": time.perf_counter() - start,
             "physics_seconds": self.env.batch.physics_seconds - physics_before,
         }
         data = self.codec.encode("trajectory", payload)  # validated before anything is reported
-        ack = None
+        report = encode_report(RewardReport(
+            actor_id=self.actor_id, seq=self.seq, task=float(np.abs(task_buf).mean()),
+            style=float(np.abs(style).mean()), count=int(task_buf.size), weights_version=weights_version))
         balancer = self._balancer_handle()
-        if balancer is not None:
-            ack = balancer.report.remote(encode_report(report_of_batch(payload)))
-        return data, ack
+        ack = balancer.report.remote(report) if balancer is not None else None
+        return Sample(data, report, ack)
 
 
 RolloutActor = ray.remote(num_cpus=1)(RolloutWorker)

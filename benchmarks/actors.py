@@ -1,31 +1,5 @@
-"""Benchmark of the sampling side: physics, networks, one rollout actor, and 1 vs 2 actors.
-
-Everything is measured in one run, side by side, on this machine, for the default preset's actor
-(``NUM_ENVS`` envs, ``HORIZON`` steps per batch, 256 x 256 networks):
-
-- ``physics_*`` / ``env_*``: raw ``mj_step`` of the shipped model on one core under random actions, and
-  the env's own overhead on top (from ``benchmarks.physics``);
-- ``physics_actor_states_mj_steps_per_s``: raw ``mj_step`` on the states a rollout actor really steps
-  (recorded from an actor running the benchmark's policy, replayed one by one: only the ``mj_step``
-  calls are timed). MuJoCo's cost per step depends on the state (contacts, solver iterations): these
-  states cost more than the random-action ones, so this is the physics time of the actor's work;
-- ``net_ms_per_control_step``: the networks the actor runs per control step of its N envs, batched
-  as the actor batches them (the policy mean on N observations every step; noise, log-probs, values
-  and the discriminator over the whole T x N batch once, shared out per step), on one thread, hot;
-- ``limit_control_steps_per_s`` = N / (N x substeps x mj_step time on the actor's states + network
-  time): the best one core can do; ``limit_random_action_states_control_steps_per_s`` the same with the
-  random-action mj_step time;
-- ``actor_control_steps_per_s``: one real Ray rollout actor, everything included (envs, observation
-  building, networks, msgpack encoding, reward report, Ray), measured from the driver, which keeps the
-  next call queued so the actor never waits for the driver;
-- ``actor_efficiency`` = actor / limit (target >= 0.8), ``actor_efficiency_random_action_states``
-  against the random-action limit; ``scaling_2_actors`` = 2 actors' total / 1 actor's (target >= 1.8
-  on 2 cores). The parts are measured in ``ROUNDS`` alternating rounds and the two target ratios are
-  medians of the per-round ratios (``*_min`` / ``*_max`` beside them): this machine is shared, and a
-  burst of load from elsewhere can hit one part of one round;
-- ``actor_physics_ms_per_control_step``: the physics time the actor itself reports (``physics_seconds``
-  of its batches: the mujoco.batch call over its envs and the fall-contact check).
-"""
+"""Benchmark of the sampling side: physics, networks, one rollout actor, and 1 vs 2 actors, measured side by
+side for the default preset's actor (``NUM_ENVS`` envs, ``HORIZON`` steps per batch, 256 x 256 networks)."""
 from __future__ import annotations
 
 import os
@@ -39,7 +13,7 @@ from benchmarks.physics import PhysicsReplay
 from benchmarks.physics import run_benchmark as physics_benchmark
 from actors.env_config import EnvConfig
 from protocol.messages import encode_broadcast, make_codec
-from nets.networks import ActorCritic, Discriminator, gaussian_log_prob, state_to_arrays
+from nets.networks import ActorCritic, Discriminator, gaussian_log_prob, gaussian_sample, state_to_arrays
 from nets.normalizer import RunningNormalizer
 from actors.rollout import RolloutActor, RolloutWorker, ray_system_config
 
@@ -58,10 +32,10 @@ def _broadcast(worker_sizes: dict) -> bytes:
     obs, act, amp = worker_sizes["obs"], worker_sizes["action"], worker_sizes["amp_obs"]
     torch.manual_seed(0)
     policy, disc = ActorCritic(obs, act, HIDDEN, init_log_std=INIT_LOG_STD), Discriminator(amp, HIDDEN)
-    return encode_broadcast(make_codec(), policy=state_to_arrays(policy), disc=state_to_arrays(disc),
+    return encode_broadcast(policy=state_to_arrays(policy), disc=state_to_arrays(disc), style_form="lsgan",
                             obs_norm_state=RunningNormalizer(obs).state_dict(),
                             amp_norm_state=RunningNormalizer(amp).state_dict(), policy_version=1,
-                            disc_version=1, weights_version=1, w_task=0.5, w_style=0.5)
+                            weights_version=1)
 
 
 def _actor_states(recorder: RolloutWorker, broadcast: bytes, control_steps: int) -> np.ndarray:
@@ -83,7 +57,7 @@ class _BareNetworks:
         n, a = sizes["num_envs"], sizes["action"]
         self.policy = ActorCritic(sizes["obs"], a, HIDDEN, init_log_std=INIT_LOG_STD)
         self.disc = Discriminator(sizes["amp_obs"], HIDDEN)
-        self.policy_mean = self.policy.actor.mean_net.snapshot_forward()
+        self.policy_mean = self.policy.mean_snapshot()
         self.obs = torch.randn(HORIZON, n, sizes["obs"])
         self.amp = torch.randn(HORIZON * n, sizes["amp_obs"])
         self.means, self.actions = torch.empty(HORIZON, n, a), torch.empty(HORIZON, n, a)
@@ -97,11 +71,11 @@ class _BareNetworks:
         with torch.inference_mode():
             while time.perf_counter() - start < seconds:
                 noise = torch.randn((HORIZON, n, a), generator=self.generator)
-                std = torch.exp(policy.actor.log_std)
+                std = torch.exp(policy.log_std)
                 for t in range(HORIZON):
                     means[t] = self.policy_mean(obs[t])
-                    torch.addcmul(means[t], std, noise[t], out=actions[t])
-                gaussian_log_prob(means, policy.actor.log_std, actions)
+                    gaussian_sample(means[t], std, noise[t], out=actions[t])
+                gaussian_log_prob(means, policy.log_std, actions)
                 policy.critic(obs.reshape(HORIZON * n, -1))
                 self.disc(self.amp)
                 policy.value(obs[-1])
@@ -109,14 +83,14 @@ class _BareNetworks:
         return reps * HORIZON, time.perf_counter() - start
 
 
-def _actors_rate(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS,
-                 physics: list | None = None) -> float:
-    """Env steps per second of ``actors`` sampling side by side (see :func:`_actors_run`)."""
-    steps, elapsed = _actors_run(broadcast_ref, actors, seconds, steps_per_call, physics)
+def actors_rate(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS) -> float:
+    """Env steps per second of rollout ``actors`` sampling side by side with the broadcast ``broadcast_ref``
+    (``steps_per_call`` env steps per actor and call; see :func:`actors_run`)."""
+    steps, elapsed = actors_run(broadcast_ref, actors, seconds, steps_per_call)
     return steps / elapsed
 
 
-def _actors_run(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS,
+def actors_run(broadcast_ref, actors: list, seconds: float, steps_per_call: int = HORIZON * NUM_ENVS,
                 physics: list | None = None) -> tuple[int, float]:
     """(env steps, seconds) of ``actors`` sampling side by side (``steps_per_call`` per actor and call).
 
@@ -135,18 +109,41 @@ def _actors_run(broadcast_ref, actors: list, seconds: float, steps_per_call: int
         steps += len(actors) * steps_per_call
         pending = queued
         if codec is not None:
-            physics.extend(codec.decode(data)["physics_seconds"] for data, _ in results)
+            physics.extend(codec.decode(s.trajectory)["physics_seconds"] for s in results)
     elapsed = time.perf_counter() - start
     ray.get(pending)
     return steps, elapsed
 
 
 def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float]:
-    """Flat dict of floats (module docstring). The limit's parts and the actors are measured in
-    ``rounds`` alternating rounds, so that load from other processes on this machine hits both alike;
-    ratios are per-round medians. Each round measures each limit part for ``seconds`` / ROUND_SHARE and each
-    actor part for three times that (about 9 batches of one actor at the default 2 s); more rounds
-    take proportionally longer."""
+    """Flat dict of floats. The limit's parts and the actors are measured in ``rounds`` alternating
+    rounds, so that load from other processes on this machine hits both alike; ratios are per-round
+    medians. Each round measures each limit part for ``seconds`` / ROUND_SHARE and each actor part for
+    three times that; more rounds take proportionally longer. Figures:
+
+    - ``physics_*`` / ``env_*``: raw ``mj_step`` of the shipped model on one core under random actions, and
+      the env's own overhead on top (from ``benchmarks.physics``);
+    - ``physics_actor_states_mj_steps_per_s``: raw ``mj_step`` on the states a rollout actor really steps
+      (recorded from an actor running the benchmark's policy, replayed one by one: only the ``mj_step``
+      calls are timed). MuJoCo's cost per step depends on the state (contacts, solver iterations): these
+      states cost more than the random-action ones, so this is the physics time of the actor's work;
+    - ``net_ms_per_control_step``: the networks the actor runs per control step of its N envs, batched
+      as the actor batches them (the policy mean on N observations every step; noise, log-probs, values
+      and the discriminator over the whole T x N batch once, shared out per step), on one thread, hot;
+    - ``limit_control_steps_per_s`` = N / (N x substeps x mj_step time on the actor's states + network
+      time): the best one core can do; ``limit_random_action_states_control_steps_per_s`` the same with the
+      random-action mj_step time;
+    - ``actor_control_steps_per_s``: one real Ray rollout actor, everything included (envs, observation
+      building, networks, msgpack encoding, reward report, Ray), measured from the driver, which keeps the
+      next call queued so the actor never waits for the driver;
+    - ``actor_efficiency`` = actor / limit (target >= 0.8), ``actor_efficiency_random_action_states``
+      against the random-action limit; ``scaling_2_actors`` = 2 actors' total / 1 actor's (target >= 1.8
+      on 2 cores). The parts are measured in ``ROUNDS`` alternating rounds and the two target ratios are
+      medians of the per-round ratios (``*_min`` / ``*_max`` beside them): this machine is shared, and a
+      burst of load from elsewhere can hit one part of one round;
+    - ``actor_physics_ms_per_control_step``: the physics time the actor itself reports (``physics_seconds``
+      of its batches: the mujoco.batch call over its envs and the fall-contact check).
+    """
     env_config = EnvConfig().to_dict()
     substeps = EnvConfig().substeps
     physics = physics_benchmark(seconds=seconds)
@@ -174,8 +171,8 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
         for _ in range(rounds):
             mj_steps, mj_s = replay.run(part)
             net_steps, net_time = networks.run(part)
-            one_steps, one_s = _actors_run(ref, actors[:1], 3 * part, physics=physics_in_actor)
-            two_steps, two_s = _actors_run(ref, actors, 3 * part)
+            one_steps, one_s = actors_run(ref, actors[:1], 3 * part, physics=physics_in_actor)
+            two_steps, two_s = actors_run(ref, actors, 3 * part)
             rounds_out.append({"mj_per_s": mj_steps / mj_s, "net_s": net_time / net_steps,
                                "one": one_steps / one_s, "two": two_steps / two_s})
         for a in actors:

@@ -1,15 +1,5 @@
-"""Benchmark of the learning side, measured side by side in one run on this machine.
-
-- ``learner_update_samples_per_s``: transitions per second through one full learner update (PPO epochs
-  over the batch plus the discriminator epochs with gradient penalty and replay), default preset sizes;
-- ``learner_bare_samples_per_s``: the same number of forward/backward/Adam passes over the same network
-  sizes, with nothing else (no losses beyond a mean, no GAE, no penalty), on the same threads;
-- ``learner_update_efficiency`` = update / bare (target >= 0.7);
-- ``train_env_steps_per_s``: the whole system (`Trainer`, default preset: 1 actor x 32 envs, a one-thread
-  learner, overlap on) in env steps per second, next to ``sampling_only_env_steps_per_s`` (the same actor
-  sampling with nothing else running), and
-  ``train_keeps_fraction`` = train / sampling-only (target >= 0.6).
-"""
+"""Benchmark of the learning side: the learner update against bare passes over the same networks, and the
+whole system against its actors sampling alone, measured side by side in one run on this machine."""
 from __future__ import annotations
 
 import tempfile
@@ -19,13 +9,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from actors.env import HumanoidEnv
 from nets.networks import ActorCritic, Discriminator
 from learner.amp import AMPDiscriminatorTrainer
 from learner.app.config import preset_config
+from learner.app.monitoring import read_metrics
 from learner.ppo import PPO
 from learner.storage import RolloutStorage
 
-OBS, ACT, AMP = 86, 28, 168
+
+def _sizes(cfg) -> tuple[int, int, int]:
+    """(observation, action, AMP observation) sizes of the preset's env."""
+    env = HumanoidEnv(cfg.env)
+    return env.observation_size, env.action_size, env.amp_obs_size
 
 
 def _fake_storage(cfg, ac: ActorCritic, g: torch.Generator) -> RolloutStorage:
@@ -33,7 +29,7 @@ def _fake_storage(cfg, ac: ActorCritic, g: torch.Generator) -> RolloutStorage:
     sees realistic ratios (random log-probs would overflow the ratio and fill the nets with NaN)."""
     T, N = cfg.run.horizon, cfg.run.actors * cfg.run.envs_per_actor
     r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
-    obs = r(T, N, OBS)
+    obs = r(T, N, ac.obs_size)
     actions, log_probs, values = ac.act(obs, generator=g)
     return RolloutStorage.from_arrays(obs=obs, actions=actions, log_probs=log_probs, values=values,
                                       rewards=r(T, N), terminated=torch.zeros(T, N, dtype=torch.bool),
@@ -41,15 +37,16 @@ def _fake_storage(cfg, ac: ActorCritic, g: torch.Generator) -> RolloutStorage:
                                       last_values=r(N))
 
 
-def _update_rate(cfg, seconds: float) -> tuple[float, int, int]:
+def _update_rate(cfg, sizes: tuple[int, int, int], seconds: float) -> tuple[float, int, int]:
     g = torch.Generator().manual_seed(0)
     net = cfg.network
-    ac = ActorCritic(OBS, ACT, net.policy_hidden, net.activation, net.init_log_std)
-    disc = Discriminator(AMP, net.disc_hidden, net.activation)
+    obs_size, action_size, amp_size = sizes
+    ac = ActorCritic(obs_size, action_size, net.policy_hidden, net.activation, net.init_log_std)
+    disc = Discriminator(amp_size, net.disc_hidden, net.activation)
     ppo, amp = PPO(ac, cfg.ppo), AMPDiscriminatorTrainer(disc, cfg.amp)
     storage = _fake_storage(cfg, ac, g)
     B = storage.num_steps * storage.num_envs
-    agent, demo = torch.randn(B, AMP, generator=g), torch.randn(B, AMP, generator=g)
+    agent, demo = torch.randn(B, amp_size, generator=g), torch.randn(B, amp_size, generator=g)
     samples, start = 0, time.perf_counter()
     ppo_mb = disc_mb = 0
     while time.perf_counter() - start < seconds or samples == 0:
@@ -61,17 +58,18 @@ def _update_rate(cfg, seconds: float) -> tuple[float, int, int]:
     return samples / (time.perf_counter() - start), ppo_mb, disc_mb
 
 
-def _bare_rate(cfg, seconds: float, ppo_mb: int, disc_mb: int) -> float:
+def _bare_rate(cfg, sizes: tuple[int, int, int], seconds: float, ppo_mb: int, disc_mb: int) -> float:
     """Same passes with nothing but forward, mean, backward, Adam."""
     g = torch.Generator().manual_seed(1)
     net = cfg.network
-    ac = ActorCritic(OBS, ACT, net.policy_hidden, net.activation)
-    disc = Discriminator(AMP, net.disc_hidden, net.activation)
+    obs_size, action_size, amp_size = sizes
+    ac = ActorCritic(obs_size, action_size, net.policy_hidden, net.activation)
+    disc = Discriminator(amp_size, net.disc_hidden, net.activation)
     opt_a = torch.optim.Adam(ac.parameters(), lr=1e-4)
     opt_d = torch.optim.Adam(disc.parameters(), lr=1e-4)
     B = cfg.run.horizon * cfg.run.actors * cfg.run.envs_per_actor
     mb, dmb = cfg.ppo.minibatch_size, cfg.amp.disc_minibatch_size
-    obs, amp_x = torch.randn(mb, OBS, generator=g), torch.randn(2 * dmb, AMP, generator=g)
+    obs, amp_x = torch.randn(mb, obs_size, generator=g), torch.randn(2 * dmb, amp_size, generator=g)
     samples, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds or samples == 0:
         for _ in range(ppo_mb):
@@ -91,8 +89,7 @@ def _bare_rate(cfg, seconds: float, ppo_mb: int, disc_mb: int) -> float:
 def _system_rates(seconds: float) -> tuple[float, float]:
     import ray
 
-    from benchmarks.actors import _actors_rate
-    from protocol.messages import decode_weights
+    from benchmarks.actors import actors_rate
     from learner.app.trainer import Trainer
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -102,33 +99,45 @@ def _system_rates(seconds: float) -> tuple[float, float]:
         trainer.train()
         per_step = (time.perf_counter() - t0) / 3
         trainer.close()
-        # One uninterrupted overlapped train() call (a checkpoint only at its end), timed from the
-        # second step's start to the last step's end.
+        # One uninterrupted overlapped train() call (a checkpoint only at its end), timed over the steps
+        # after the first from the run's own metrics records.
         iterations = max(10, int(2 * seconds / min(per_step, 1.0)))
-        cfg = preset_config("default", iterations=iterations, out=str(Path(tmp) / "run"), overlap=True,
+        run_dir = Path(tmp) / "run"
+        cfg = preset_config("default", iterations=iterations, out=str(run_dir), overlap=True,
                             checkpoint_every=iterations, update_interval=10)
-        trainer = Trainer(cfg, Path(tmp) / "run", quiet=True)
+        trainer = Trainer(cfg, run_dir, quiet=True)
         try:
-            starts = []
-            log = trainer.metrics.log
-            trainer.metrics.log = lambda record: (starts.append((time.perf_counter(), trainer.env_steps)), log(record))
             trainer.train()
-            (t_first, s_first), (t_last, s_last) = starts[0], starts[-1]
-            train_rate = (s_last - s_first) / (t_last - t_first)
-            weights = decode_weights(ray.get(trainer.balancer.step.remote(trainer.step)))
-            ref = trainer._broadcast(weights)
+            records = read_metrics(run_dir / "metrics.jsonl")
+            train_rate = ((records[-1]["env_steps"] - records[0]["env_steps"])
+                          / sum(r["iteration_seconds"] for r in records[1:]))
+            weights = trainer.balancer.step(trainer.step)
+            ref = ray.put(trainer.algorithm.broadcast(weights.version))
             steps_per_call = cfg.run.horizon * cfg.run.envs_per_actor
-            sample_rate = _actors_rate(ref, trainer.actors, seconds * 2, steps_per_call)
+            sample_rate = actors_rate(ref, trainer.actors, seconds * 2, steps_per_call)
         finally:
             trainer.close()
     return train_rate, sample_rate
 
 
 def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
+    """Flat dict of floats:
+
+    - ``learner_update_samples_per_s``: transitions per second through one full learner update (PPO epochs
+      over the batch plus the discriminator epochs with gradient penalty and replay), default preset sizes;
+    - ``learner_bare_samples_per_s``: the same number of forward/backward/Adam passes over the same network
+      sizes, with nothing else (no losses beyond a mean, no GAE, no penalty), on the same threads;
+    - ``learner_update_efficiency`` = update / bare (target >= 0.7);
+    - ``train_env_steps_per_s``: the whole system (`Trainer`, default preset: 1 actor x 32 envs, a one-thread
+      learner, overlap on) in env steps per second, next to ``sampling_only_env_steps_per_s`` (the same actor
+      sampling with nothing else running), and
+      ``train_keeps_fraction`` = train / sampling-only (target >= 0.6).
+    """
     cfg = preset_config("default", iterations=100)
     torch.set_num_threads(cfg.run.learner_threads)
-    update, ppo_mb, disc_mb = _update_rate(cfg, seconds * 2)
-    bare = _bare_rate(cfg, seconds * 2, ppo_mb, disc_mb)
+    sizes = _sizes(cfg)
+    update, ppo_mb, disc_mb = _update_rate(cfg, sizes, seconds * 2)
+    bare = _bare_rate(cfg, sizes, seconds * 2, ppo_mb, disc_mb)
     train_rate, sample_rate = _system_rates(seconds)
     return {
         "learner_update_samples_per_s": update,

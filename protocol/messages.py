@@ -1,7 +1,9 @@
-"""Every message of the system: its wire schema and, for the balancer's two, a typed record.
+"""Every message of the system: its wire schema and, for the balancer's, a typed record.
 
-``reward_report`` (actor -> balancer), ``weights`` (balancer -> learner), ``broadcast`` (learner ->
-actors: policy, discriminator and normalisers of one version) and ``trajectory`` (actor -> learner).
+``reward_report`` (actor -> balancer, answered with a :class:`ReportAck`), ``weights`` (balancer ->
+learner), ``broadcast`` (learner -> actors: policy, discriminator with its style reward form, and
+normalisers, all of one ``policy_version``; plus the ``weights_version`` the actors report under) and
+``trajectory`` (actor -> learner).
 """
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from .records import RewardReport, Weights
+from .records import ReportAck, RewardReport, Weights
 from .wire import Array, ArrayMap, Codec, MessageSchema, Scalar, StrFloatMap
 
 REWARD_REPORT_SCHEMA = MessageSchema("reward_report", {
@@ -31,12 +33,10 @@ WEIGHTS_SCHEMA = MessageSchema("weights", {
 
 BROADCAST_SCHEMA = MessageSchema("broadcast", {
     "policy_version": int,
-    "disc_version": int,
     "weights_version": int,
-    "w_task": Scalar(float, finite=True),
-    "w_style": Scalar(float, finite=True),
     "policy": ArrayMap(np.float32, finite=True),
     "disc": ArrayMap(np.float32, finite=True),
+    "style_form": str,
     "obs_norm": ArrayMap(np.float64, finite=True),
     "amp_norm": ArrayMap(np.float64, finite=True),
 })
@@ -45,7 +45,6 @@ TRAJECTORY_SCHEMA = MessageSchema("trajectory", {
     "actor_id": str,
     "seq": int,
     "policy_version": int,
-    "disc_version": int,
     "weights_version": int,
     "obs": Array(np.float32, ("T", "N", "O"), finite=True),
     "actions": Array(np.float32, ("T", "N", "A"), finite=True),
@@ -58,8 +57,6 @@ TRAJECTORY_SCHEMA = MessageSchema("trajectory", {
     "truncated": Array(np.bool_, ("T", "N")),
     "final_values": Array(np.float32, ("T", "N"), finite=True),
     "last_values": Array(np.float32, ("N",), finite=True),
-    "task_abs_mean": Scalar(float, finite=True),
-    "style_abs_mean": Scalar(float, finite=True),
     "episodes": StrFloatMap(finite=True),
     "sample_seconds": Scalar(float, finite=True),
     "physics_seconds": Scalar(float, finite=True),
@@ -110,18 +107,12 @@ def unpack_normalizer(arrays: dict[str, np.ndarray]) -> dict:
     return {"mean": arrays["mean"], "var": arrays["var"], "count": float(arrays["count"])}
 
 
-def encode_broadcast(codec: Codec, *, policy: dict[str, np.ndarray], disc: dict[str, np.ndarray],
-                     obs_norm_state: dict, amp_norm_state: dict, policy_version: int, disc_version: int,
-                     weights_version: int, w_task: float, w_style: float) -> bytes:
-    """Encode one versioned broadcast from parameter arrays and normaliser states."""
-    return codec.encode("broadcast", {
-        "policy_version": policy_version, "disc_version": disc_version, "weights_version": weights_version,
-        "w_task": w_task, "w_style": w_style, "policy": policy, "disc": disc,
-        "obs_norm": pack_normalizer(obs_norm_state), "amp_norm": pack_normalizer(amp_norm_state)})
-
-
-def report_of_batch(batch: dict) -> RewardReport:
-    """The balancer report that describes a ``trajectory`` batch (its raw reward magnitudes)."""
-    return RewardReport(actor_id=batch["actor_id"], seq=batch["seq"], task=batch["task_abs_mean"],
-                        style=batch["style_abs_mean"], count=int(batch["task_rewards"].size),
-                        weights_version=batch["weights_version"])
+def encode_broadcast(*, policy: dict[str, np.ndarray], disc: dict[str, np.ndarray], style_form: str,
+                     obs_norm_state: dict, amp_norm_state: dict, policy_version: int, weights_version: int,
+                     codec: Codec | None = None) -> bytes:
+    """Encode one broadcast from parameter arrays (``nets.networks.state_to_arrays``) and normaliser
+    states; ``policy_version`` versions all of it, ``weights_version`` is what the actors report under."""
+    return _pick(codec).encode("broadcast", {
+        "policy_version": policy_version, "weights_version": weights_version, "policy": policy, "disc": disc,
+        "style_form": style_form, "obs_norm": pack_normalizer(obs_norm_state),
+        "amp_norm": pack_normalizer(amp_norm_state)})

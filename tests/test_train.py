@@ -58,14 +58,14 @@ def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local
     collect = trainer._collect
     trainer._collect = lambda pending: collected.append(collect(pending)) or collected[-1]
     published_at = []
-    step = trainer._balancer_step
-    trainer._balancer_step = lambda s: published_at.append((s, step(s))) or published_at[-1][1]
+    step = trainer.balancer.step
+    trainer.balancer.step = lambda s: published_at.append((s, step(s))) or published_at[-1][1]
     try:
         seen = []
         trainer.train()  # one call: with overlap on, batches really are sampled while the learner learns
         records = read_metrics(tmp_path / "run" / "metrics.jsonl")
         assert [s for s, _ in published_at] == list(range(10))
-        for (s, weights), batches, record in zip(published_at, collected, records):
+        for (s, weights), (batches, _), record in zip(published_at, collected, records):
             # Each batch was sampled under, and combined with, the weights the balancer published for
             # its step...
             assert {b["weights_version"] for b in batches} == {weights.version}
@@ -73,10 +73,10 @@ def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local
                 weights.task, weights.style, weights.version)
             seen.append((weights.phase, weights.task, weights.style))
         # ...and the rewards PPO trained on are exactly that combination of the actors' raw rewards.
-        c = trainer.last_combination
+        c = trainer.algorithm.last_combination
         weights = published_at[-1][1]
-        task = np.concatenate([b["task_rewards"] for b in collected[-1]], axis=1)
-        style = np.concatenate([b["style_rewards"] for b in collected[-1]], axis=1)
+        task = np.concatenate([b["task_rewards"] for b in collected[-1][0]], axis=1)
+        style = np.concatenate([b["style_rewards"] for b in collected[-1][0]], axis=1)
         np.testing.assert_allclose(c["trained_rewards"], weights.task * task + weights.style * style, rtol=1e-6)
         assert not np.allclose(c["trained_rewards"], 0.5 * task + 0.5 * style)
         assert [p for p, _, _ in seen[:2]] == ["initial", "initial"]
@@ -86,7 +86,7 @@ def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local
         # Task and style magnitudes differ, so the adaptive weights have left 0.5 / 0.5.
         for _, wt, ws in adaptive:
             assert abs(wt - 0.5) > 0.05 and math.isclose(wt + ws, 1.0)
-        stats = ray.get(trainer.balancer.stats.remote())
+        stats = ray.get(trainer.balancer.handle.stats.remote())
         assert stats["reports_accepted"] == 2 * 10  # one report per actor batch, none lost, none extra
         expected_wt = stats["ma_style"] / (stats["ma_task"] + stats["ma_style"])
         assert stats["computed"]["task"] == pytest.approx(min(max(expected_wt, 0.2), 5.0) /
@@ -100,8 +100,8 @@ def test_learner_multiplies_rewards_by_the_balancers_published_weights(ray_local
 
 
 def _params(trainer):
-    return {**{f"ac.{k}": v.clone() for k, v in trainer.actor_critic.state_dict().items()},
-            **{f"d.{k}": v.clone() for k, v in trainer.discriminator.state_dict().items()}}
+    return {**{f"ac.{k}": v.clone() for k, v in trainer.algorithm.actor_critic.state_dict().items()},
+            **{f"d.{k}": v.clone() for k, v in trainer.algorithm.discriminator.state_dict().items()}}
 
 
 @pytest.mark.parametrize("overlap", [False, True])
@@ -189,7 +189,7 @@ def test_balancer_killed_mid_run_is_restarted_with_its_state(ray_local, tmp_path
     crashed = Trainer(preset_config("default", out=str(tmp_path / "b"), **kw), tmp_path / "b", quiet=True)
     try:
         crashed.train(until=3)
-        ray.kill(crashed.balancer, no_restart=True)   # between steps
+        ray.kill(crashed.balancer.handle, no_restart=True)   # between steps
         crashed.train(until=5)
         # ...and while a batch is being sampled: its report goes to a dead balancer and is re-sent.
         submit = crashed._submit
@@ -197,12 +197,12 @@ def test_balancer_killed_mid_run_is_restarted_with_its_state(ray_local, tmp_path
         def submit_then_kill(ref):
             pending = submit(ref)
             crashed._submit = submit
-            ray.kill(crashed.balancer, no_restart=True)
+            ray.kill(crashed.balancer.handle, no_restart=True)
             return pending
 
         crashed._submit = submit_then_kill
         crashed.train()
-        assert crashed.balancer_restarts == 2
+        assert crashed.balancer.restarts == 2
     finally:
         crashed.close()
     a = read_metrics(tmp_path / "a" / "metrics.jsonl")

@@ -1,0 +1,54 @@
+"""A training run's folder: its config.json, endpoints.json, the metrics a resumed run forgets, and the
+check that a resumed run computes what its checkpoint did."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from learner.app.config import TrainConfig
+from learner.app.monitoring import read_metrics
+
+# Run settings that may differ between a run and its resumption (where and how it is watched).
+_RESUMABLE_RUN_FIELDS = ("address", "metrics_port", "status_every", "out")
+
+
+def open_run_folder(run_dir: Path, config: TrainConfig, resume: bool) -> dict[str, Any] | None:
+    """Create ``run_dir`` and write ``config.json``; with ``resume``, first load the latest checkpoint
+    and check it belongs to this configuration. Returns the checkpoint's state (None without resume)."""
+    state = None
+    if resume:
+        state = load_checkpoint(latest_checkpoint(run_dir))
+        check_same_run(TrainConfig.from_dict(state["config"]), config, run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config.save(run_dir / "config.json")
+    return state
+
+
+def drop_metrics_from(path: Path, step: int) -> None:
+    """Forget the metrics of steps ``>= step`` (logged after the checkpoint a run resumes from, before a
+    crash; step 0: all, for a fresh run in the folder of one that died before its first checkpoint)."""
+    if not path.exists():
+        return
+    kept = [r for r in read_metrics(path) if r.get("step", 0) < step]
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))
+    tmp.replace(path)
+
+
+def write_endpoints(run_dir: Path, endpoints: dict[str, str]) -> None:
+    (run_dir / "endpoints.json").write_text(json.dumps(endpoints, indent=2) + "\n")
+
+
+def check_same_run(saved: TrainConfig, current: TrainConfig, run_dir: Path) -> None:
+    """CheckpointError naming the differing fields unless ``current`` computes what ``saved`` did."""
+    a, b = saved.to_dict(), current.to_dict()
+    for d in (a, b):
+        for key in _RESUMABLE_RUN_FIELDS:
+            d["run"].pop(key, None)
+    if a != b:
+        diff = sorted(f"{section}.{k}" for section in a for k in a[section] if isinstance(a[section], dict)
+                      and a[section].get(k) != b.get(section, {}).get(k))
+        raise CheckpointError(f"{run_dir}: --resume with a configuration that differs from the checkpoint's "
+                              f"in {diff or 'its sections'}")
