@@ -19,14 +19,6 @@ from .env_config import EnvConfig
 from .vec_env import VecHumanoidEnv
 
 
-# Ray settings for this data flow, for whoever starts Ray (the learner's local mode, the benchmark, the
-# tests; deploy/cluster.yaml passes the same to ``ray start --head``): a trajectory batch (about 1 MB at
-# the default preset) goes back to the caller inside the reply instead of through the object store.
-def ray_system_config() -> dict[str, Any]:
-    """A fresh dict each call: ``ray.init(_system_config=...)`` adds its own keys to the one it is given."""
-    return {"max_direct_call_object_size": 8 * 1024 * 1024}
-
-
 class Sample(NamedTuple):
     """What :meth:`RolloutWorker.sample` returns: the encoded ``trajectory``, the encoded
     ``reward_report`` of the batch exactly as sent to the balancer, and the ref of the balancer's

@@ -2,7 +2,6 @@
 side for the default preset's actor (``NUM_ENVS`` envs, ``HORIZON`` steps per batch, 256 x 256 networks)."""
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -15,7 +14,8 @@ from actors.env_config import EnvConfig
 from protocol.messages import encode_broadcast, make_codec
 from nets.networks import ActorCritic, Discriminator, gaussian_log_prob, gaussian_sample, state_to_arrays
 from nets.normalizer import RunningNormalizer
-from actors.rollout import RolloutActor, RolloutWorker, ray_system_config
+from actors.ray_setup import start_ray
+from actors.rollout import RolloutActor, RolloutWorker
 
 # The default preset's actor (learner.app.config.preset_config("default"); tests/test_actor_benchmark.py
 # checks they agree): envs per actor, horizon, network sizes and the policy's fixed log-std.
@@ -155,11 +155,7 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
     replay = PhysicsReplay(recorder.env.batch.model, states, substeps, num_datas=NUM_ENVS)
     networks = _BareNetworks(sizes)
 
-    started = not ray.is_initialized()
-    if started:
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False, _system_config=ray_system_config())
+    started = start_ray()
     rounds_out: list[dict[str, float]] = []
     physics_in_actor: list[float] = []
     try:

@@ -1,7 +1,6 @@
 """Cost of the balancer service on the rollout path (reports, refreshes), measured with real Ray actors."""
 from __future__ import annotations
 
-import os
 import statistics
 import time
 import uuid
@@ -117,10 +116,7 @@ def run_benchmark(seconds: float = 2.0, batch_transitions: int = BATCH_TRANSITIO
       batch time used.
     - ``balancer_reports_not_accepted``: replies other than "accepted" (must be 0).
     """
-    started = not ray.is_initialized()
-    if started:
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    started = start_ray()
     name = f"phased-amp-balancer-bench-{uuid.uuid4().hex[:8]}"
     namespace = ray.get_runtime_context().namespace
     config = BalancerConfig(schedule="ema", update_interval=10, total_steps=10 * (refreshes + 2))

@@ -36,7 +36,7 @@ setup_commands:
 
 head_start_ray_commands:
   - ray stop
-  # The Ray settings training runs under (`phased-amp ray-config` prints actors.rollout.ray_system_config()).
+  # The Ray settings training runs under (`phased-amp ray-config` prints actors.ray_setup.ray_system_config()).
   - ray start --head --port=6379 --metrics-export-port=8080 --autoscaling-config=~/ray_bootstrap_config.yaml --system-config="$(phased-amp ray-config)"
 
 worker_start_ray_commands:

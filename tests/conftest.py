@@ -1,5 +1,4 @@
 """Shared fixtures: a real local Ray (started once per session) and per-test temporary run folders."""
-import os
 
 import pytest
 
@@ -9,12 +8,9 @@ def ray_local():
     """A real single-node Ray on this machine, shared by every test that asks for it."""
     import ray
 
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if not ray.is_initialized():
-        from actors.rollout import ray_system_config  # the settings training runs under
+    from actors.ray_setup import start_ray  # the settings training runs under
 
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False, namespace="phased-amp-tests", _system_config=ray_system_config())
+    start_ray(namespace="phased-amp-tests")
     yield ray
     ray.shutdown()
 

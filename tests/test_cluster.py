@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from actors.rollout import ray_system_config
+from actors.ray_setup import ray_system_config
 
 BIN = Path(sys.executable).parent
 
@@ -42,7 +42,7 @@ def test_train_joins_a_running_cluster(tmp_path, free_port):
 
 
 def test_cluster_launch_file_starts_ray_with_the_projects_settings():
-    """deploy/cluster.yaml's head (what `ray up` starts) gets actors.rollout.ray_system_config(), printed
+    """deploy/cluster.yaml's head (what `ray up` starts) gets actors.ray_setup.ray_system_config(), printed
     by the command its start line runs."""
     text = (Path(__file__).resolve().parents[1] / "deploy" / "cluster.yaml").read_text()
     heads = [line for line in text.splitlines() if "ray start --head" in line]

@@ -1,4 +1,4 @@
-"""Training-curve plots (learner/plots.py) from a synthetic metrics.jsonl."""
+"""Training-curve plots (learner/app/plots.py) from a synthetic metrics.jsonl."""
 import json
 import math
 

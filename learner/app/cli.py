@@ -130,7 +130,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_ray_config(args: argparse.Namespace) -> int:
-    from actors.rollout import ray_system_config
+    from actors.ray_setup import ray_system_config
 
     print(json.dumps(ray_system_config(), sort_keys=True))
     return 0

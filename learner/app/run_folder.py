@@ -8,6 +8,7 @@ from typing import Any
 
 from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from learner.app.config import TrainConfig
+from learner.app.files import write_atomic
 from learner.app.monitoring import read_metrics
 
 # Run settings that may differ between a run and its resumption (where and how it is watched).
@@ -32,13 +33,11 @@ def drop_metrics_from(path: Path, step: int) -> None:
     if not path.exists():
         return
     kept = [r for r in read_metrics(path) if r.get("step", 0) < step]
-    tmp = path.with_suffix(".jsonl.tmp")
-    tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))
-    tmp.replace(path)
+    write_atomic(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))
 
 
 def write_endpoints(run_dir: Path, endpoints: dict[str, str]) -> None:
-    (run_dir / "endpoints.json").write_text(json.dumps(endpoints, indent=2) + "\n")
+    write_atomic(run_dir / "endpoints.json", json.dumps(endpoints, indent=2) + "\n")
 
 
 def check_same_run(saved: TrainConfig, current: TrainConfig, run_dir: Path) -> None:

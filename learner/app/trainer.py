@@ -15,11 +15,13 @@ import torch
 
 import motions
 from actors.env import HumanoidEnv
-from actors.rollout import RolloutActor, ray_system_config
+from actors.ray_setup import start_ray
+from actors.rollout import RolloutActor
 from balancer.client import BalancerClient
 from learner.amp_ppo import AMPPPO
 from learner.app.checkpoint import CheckpointError, save_checkpoint, to_numpy_tree, to_torch_tree
 from learner.app.config import ConfigError, TrainConfig
+from learner.app.files import write_atomic
 from learner.app.monitoring import RunMetrics
 from learner.app.run_folder import drop_metrics_from, open_run_folder, write_endpoints
 from nets.networks import ActorCritic, Discriminator
@@ -47,7 +49,7 @@ class Trainer:
         torch.manual_seed(rc.seed)
         self.codec = make_codec()
         resume_state = open_run_folder(self.run_dir, config, resume)
-        self._owns_ray = _start_ray(rc)
+        self._owns_ray = start_ray(rc.address, num_cpus=max(2, rc.actors), log_to_driver=True)
         namespace = ray.get_runtime_context().namespace
 
         # Sizes come from the model and clip, as the actors will build them.
@@ -160,7 +162,7 @@ class Trainer:
                    "wall_seconds": time.perf_counter() - start_time, "final": last,
                    "endpoints": self.endpoints, "interrupted": interrupted}
         if self.step >= cfg.run.iterations and last is not None:
-            (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+            write_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
         return summary
 
     # ------------------------------------------------------------------ checkpoints
@@ -194,21 +196,6 @@ class Trainer:
         self.balancer.close()
         if self._owns_ray:
             ray.shutdown()
-
-
-def _start_ray(rc) -> bool:
-    """Start Ray unless it runs already; True if started here (and so to be shut down by the trainer)."""
-    if ray.is_initialized():
-        return False
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if rc.address:
-        ray.init(address=rc.address, log_to_driver=True)
-    else:
-        # address="local": always a fresh single-node Ray of our own, even where a `ray start`
-        # cluster runs on this machine (joining one is what --address is for).
-        ray.init(address="local", num_cpus=max(2, rc.actors), include_dashboard=False, log_to_driver=True,
-                 configure_logging=False, _system_config=ray_system_config())
-    return True
 
 
 def _episode_stats(batches: list[dict]) -> dict[str, float]:

@@ -1,0 +1,32 @@
+"""The Ray settings the rollout data flow runs under, and the one way the project starts Ray with them."""
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import ray
+
+
+def ray_system_config() -> dict[str, Any]:
+    """Trajectory batches (about 1 MB at the default preset) go back to the caller inside the reply instead
+    of through the object store. A fresh dict each call: ``ray.init(_system_config=...)`` adds its own
+    keys to the one it is given. ``deploy/cluster.yaml`` passes the same to ``ray start --head``."""
+    return {"max_direct_call_object_size": 8 * 1024 * 1024}
+
+
+def start_ray(address: str | None = None, num_cpus: int = 2, log_to_driver: bool = False,
+              namespace: str | None = None) -> bool:
+    """Start Ray unless it runs already; True if started here (the caller then shuts it down).
+
+    Without ``address``: always a fresh single-node Ray of our own (``address="local"``), even where a
+    ``ray start`` cluster runs on this machine, with :func:`ray_system_config`. With ``address``
+    (``auto`` or HOST:PORT): join that cluster, which runs with its own settings."""
+    if ray.is_initialized():
+        return False
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if address:
+        ray.init(address=address, log_to_driver=log_to_driver, namespace=namespace)
+    else:
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=log_to_driver,
+                 configure_logging=False, namespace=namespace, _system_config=ray_system_config())
+    return True
