@@ -7,6 +7,7 @@ import uuid
 
 import ray
 
+from actors.ray_setup import start_ray
 from balancer.config import BalancerConfig
 from balancer.service import get_balancer, start_balancer
 from protocol.messages import RewardReport, decode_weights, encode_report

@@ -10,7 +10,7 @@ import time
 import mujoco
 import numpy as np
 
-from motions.clip import CLIP_NAMES, load_clip
+from motions.clip import CLIP_NAMES
 from motions.library import MotionLibrary
 from motions.model import load_model
 

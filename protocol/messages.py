@@ -1,6 +1,6 @@
 """Every message of the system: its wire schema and, for the balancer's, a typed record.
 
-``reward_report`` (actor -> balancer, answered with a :class:`ReportAck`), ``weights`` (balancer ->
+``reward_report`` (actor -> balancer, answered with a :class:`~protocol.records.ReportAck`), ``weights`` (balancer ->
 learner), ``broadcast`` (learner -> actors: policy, discriminator with its style reward form, and
 normalisers, all of one ``policy_version``; plus the ``weights_version`` the actors report under) and
 ``trajectory`` (actor -> learner).
@@ -11,7 +11,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from .records import ReportAck, RewardReport, Weights
+from .records import RewardReport, Weights
 from .wire import Array, ArrayMap, Codec, MessageSchema, Scalar, StrFloatMap
 
 REWARD_REPORT_SCHEMA = MessageSchema("reward_report", {

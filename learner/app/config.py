@@ -136,11 +136,11 @@ class TrainConfig:
         try:
             return cls(
                 preset=data.get("preset", "default"),
-                run=from_plain_dict(RunConfig, data.get("run", {}), f"config.run", ConfigError),
+                run=from_plain_dict(RunConfig, data.get("run", {}), "config.run", ConfigError),
                 env=EnvConfig.from_dict(data.get("env", {})),
-                network=from_plain_dict(NetworkConfig, data.get("network", {}), f"config.network", ConfigError),
-                ppo=from_plain_dict(PPOConfig, data.get("ppo", {}), f"config.ppo", ConfigError),
-                amp=from_plain_dict(AMPConfig, data.get("amp", {}), f"config.amp", ConfigError),
+                network=from_plain_dict(NetworkConfig, data.get("network", {}), "config.network", ConfigError),
+                ppo=from_plain_dict(PPOConfig, data.get("ppo", {}), "config.ppo", ConfigError),
+                amp=from_plain_dict(AMPConfig, data.get("amp", {}), "config.amp", ConfigError),
                 balancer=BalancerConfig.from_dict(data.get("balancer", {})),
             ).validate()
         except ConfigError:
