@@ -294,6 +294,7 @@ def test_client_settles_a_steps_reports_and_restarts_from_its_journal(ray_local)
         ack = client.settle([msg], [client.handle.report.remote(msg)])
         assert ack == ref.report(msg)
         ray.kill(client.handle, no_restart=True)
+        wait_gone(client.name)  # ray.kill returns before the actor is gone
         assert client.step(10) == decode_weights(ref.step(10))  # restarted: the saved state + the journal
         assert client.restarts == 1
         assert ray.get(client.handle.state_dict.remote()) == ref.state_dict()
