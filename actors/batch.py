@@ -47,6 +47,12 @@ from .start_states import StartStates
 MAX_ABS_QVEL = 1e3
 
 
+def motion_library(config: EnvConfig, model: mujoco.MjModel | None = None) -> motions.MotionLibrary:
+    """The motion library of ``config``: its clips, with the AMP observation its envs produce."""
+    return motions.MotionLibrary(list(config.motions), model=model, amp_num_frames=config.amp_num_frames,
+                                 amp_dt=config.control_dt, amp_excluded_joints=config.amp_excluded_joints)
+
+
 class HumanoidBatch:
     """N humanoid envs on one prepared MjModel (``sims``: one mujoco.batch.Batch); every step advances all.
 
@@ -66,15 +72,17 @@ class HumanoidBatch:
         self.substeps = config.substeps
         self.control_dt = config.control_dt
         self.max_episode_steps = config.max_episode_steps
-        self.library = library if library is not None else motions.MotionLibrary(
-            list(config.motions), model=m, amp_num_frames=config.amp_num_frames, amp_dt=config.control_dt)
+        self.library = library if library is not None else motion_library(config, m)
         if self.library.amp.num_frames != config.amp_num_frames:
             raise ValueError(f"library stacks {self.library.amp.num_frames} AMP frames, "
                              f"config.amp_num_frames = {config.amp_num_frames}")
+        if self.library.amp.excluded_joints != config.amp_excluded_joints:
+            raise ValueError(f"library leaves {self.library.amp.excluded_joints} out of the AMP observation, "
+                             f"config.amp_excluded_joints = {config.amp_excluded_joints}")
         if abs(self.library.amp_dt - config.control_dt) > 1e-9:
             raise ValueError(f"library amp_dt {self.library.amp_dt} != control step {config.control_dt}: "
                              "demonstrations and policy samples would be spaced differently")
-        self.amp = AmpObservation(m, config.amp_num_frames)
+        self.amp = AmpObservation(m, config.amp_num_frames, config.amp_excluded_joints)
         self.actions = ActionMap(m, config.action_scale)
         self.root_id = self.amp.root_id
         self.key_ids = self.amp.key_ids
@@ -167,10 +175,12 @@ class HumanoidBatch:
             q, v, h = st.explicit(options["qpos"], options.get("qvel", np.zeros(m.nv)))
             return q[0], v[0], h[0], 0, 0.0, False, 0.0
         start = self._start_from_uniforms(u)
-        default = bool(options.get("default_pose", start[5]))
+        fixed_frame = "clip_id" in options or "time" in options
+        # A fixed reference frame is a reference start unless default_pose says otherwise.
+        default = bool(options["default_pose"]) if "default_pose" in options else start[5] and not fixed_frame
         if default:
             return self._default_start(start[3], u[3])
-        if "clip_id" in options or "time" in options or start[5]:
+        if fixed_frame or start[5]:
             clip = int(options.get("clip_id", start[3]))
             t = float(options.get("time", u[1] * self.library.clips[clip].duration))
             q, v, h = st.reference(clip, [t])
@@ -315,4 +325,4 @@ class HumanoidBatch:
     @property
     def amp_obs(self) -> np.ndarray:
         """AMP observations (N, amp_obs_size) float32 of the current histories (a new array)."""
-        return self.history.reshape(self.num_envs, self.amp_obs_size).astype(np.float32)
+        return self.amp.stack(self.history).astype(np.float32)

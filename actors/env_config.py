@@ -39,6 +39,8 @@ class EnvConfig:
     action_scale:            PD target = mid + action_scale * half_range * clip(a, -1, 1) per joint.
     pd_kp_scale, pd_kd_scale: multipliers on the MJCF's per-joint stiffness (kp) and damping (kv).
     amp_num_frames:          frames stacked in the AMP observation (spaced one control step apart).
+    amp_excluded_joints:     hinge joints the AMP observation (the discriminator's input) leaves out, e.g.
+                             the neck, which the shipped clips never move.
     reset_lift_margin:       after a reset the lowest geom point sits at least this high above the floor (m).
     enable_sensors:          keep the MJCF's sensors on (the env reads none; off saves ~8% physics time).
     """
@@ -60,6 +62,7 @@ class EnvConfig:
     pd_kp_scale: float = 1.0
     pd_kd_scale: float = 1.0
     amp_num_frames: int = 2
+    amp_excluded_joints: tuple[str, ...] = ()
     reset_lift_margin: float = 0.002
     enable_sensors: bool = False
 
@@ -69,6 +72,8 @@ class EnvConfig:
         if isinstance(motions, str):
             motions = (motions,)
         object.__setattr__(self, "motions", tuple(motions) if _is_seq(motions) else motions)
+        if _is_seq(self.amp_excluded_joints):
+            object.__setattr__(self, "amp_excluded_joints", tuple(self.amp_excluded_joints))
         for name in _RANGE_FIELDS:
             value = getattr(self, name)
             if _is_seq(value):
@@ -104,6 +109,8 @@ class EnvConfig:
         for m in self.motions:
             if not isinstance(m, str) or not m:
                 _bad("motions", self.motions, "every entry must be a non-empty string")
+        if not _is_seq(self.amp_excluded_joints) or not all(isinstance(j, str) and j for j in self.amp_excluded_joints):
+            _bad("amp_excluded_joints", self.amp_excluded_joints, "a sequence of joint names")
         for name in _INT_FIELDS:
             value = getattr(self, name)
             if not isinstance(value, numbers.Integral) or isinstance(value, bool):

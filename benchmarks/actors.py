@@ -1,5 +1,5 @@
 """Benchmark of the sampling side: physics, networks, one rollout actor, and 1 vs 2 actors, measured side by
-side for the default preset's actor (``NUM_ENVS`` envs, ``HORIZON`` steps per batch, 256 x 256 networks)."""
+side for the default preset's actor (its envs, horizon, networks and policy std)."""
 from __future__ import annotations
 
 import time
@@ -10,19 +10,19 @@ import torch
 
 from benchmarks.physics import PhysicsReplay
 from benchmarks.physics import run_benchmark as physics_benchmark
-from actors.env_config import EnvConfig
 from protocol.messages import encode_broadcast, make_codec
 from nets.networks import ActorCritic, Discriminator, gaussian_log_prob, gaussian_sample, state_to_arrays
 from nets.normalizer import RunningNormalizer
 from actors.ray_setup import start_ray
 from actors.rollout import RolloutActor, RolloutWorker
+from learner.app.config import preset_config
 
-# The default preset's actor (learner.app.config.preset_config("default"); tests/test_actor_benchmark.py
-# checks they agree): envs per actor, horizon, network sizes and the policy's fixed log-std.
-NUM_ENVS = 32
-HORIZON = 32
-HIDDEN = (256, 256)
-INIT_LOG_STD = -2.9
+# The default preset's actor: its env, envs per actor, horizon, network sizes and fixed policy log-std.
+PRESET = preset_config("default")
+NUM_ENVS = PRESET.run.envs_per_actor
+HORIZON = PRESET.run.horizon
+HIDDEN = PRESET.network.policy_hidden
+INIT_LOG_STD = PRESET.network.init_log_std
 RECORDED_CONTROL_STEPS = 256  # control steps of NUM_ENVS envs whose states the physics replay uses
 ROUNDS = 7  # alternating measuring rounds (medians of 7: this machine is shared and noisy)
 ROUND_SHARE = 5  # each round measures each limit part for seconds / ROUND_SHARE
@@ -31,7 +31,7 @@ ROUND_SHARE = 5  # each round measures each limit part for seconds / ROUND_SHARE
 def _broadcast(worker_sizes: dict) -> bytes:
     obs, act, amp = worker_sizes["obs"], worker_sizes["action"], worker_sizes["amp_obs"]
     torch.manual_seed(0)
-    policy, disc = ActorCritic(obs, act, HIDDEN, init_log_std=INIT_LOG_STD), Discriminator(amp, HIDDEN)
+    policy, disc = ActorCritic(obs, act, HIDDEN, init_log_std=INIT_LOG_STD), Discriminator(amp, PRESET.network.disc_hidden)
     return encode_broadcast(policy=state_to_arrays(policy), disc=state_to_arrays(disc), style_form="lsgan",
                             obs_norm_state=RunningNormalizer(obs).state_dict(),
                             amp_norm_state=RunningNormalizer(amp).state_dict(), policy_version=1,
@@ -56,7 +56,7 @@ class _BareNetworks:
         torch.set_num_threads(1)
         n, a = sizes["num_envs"], sizes["action"]
         self.policy = ActorCritic(sizes["obs"], a, HIDDEN, init_log_std=INIT_LOG_STD)
-        self.disc = Discriminator(sizes["amp_obs"], HIDDEN)
+        self.disc = Discriminator(sizes["amp_obs"], PRESET.network.disc_hidden)
         self.policy_mean = self.policy.mean_snapshot()
         self.obs = torch.randn(HORIZON, n, sizes["obs"])
         self.amp = torch.randn(HORIZON * n, sizes["amp_obs"])
@@ -144,11 +144,11 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
     - ``actor_physics_ms_per_control_step``: the physics time the actor itself reports (``physics_seconds``
       of its batches: the mujoco.batch call over its envs and the fall-contact check).
     """
-    env_config = EnvConfig().to_dict()
-    substeps = EnvConfig().substeps
+    env_config = PRESET.env.to_dict()
+    substeps = PRESET.env.substeps
     physics = physics_benchmark(seconds=seconds)
     recorder = RolloutWorker("bench-recorder", env_config, num_envs=NUM_ENVS, horizon=1, seed=1,
-                             policy_hidden=HIDDEN, disc_hidden=HIDDEN)
+                             policy_hidden=HIDDEN, disc_hidden=PRESET.network.disc_hidden)
     sizes = recorder.sizes()
     data = _broadcast(sizes)
     states = _actor_states(recorder, data, RECORDED_CONTROL_STEPS)
@@ -161,7 +161,7 @@ def run_benchmark(seconds: float = 2.0, rounds: int = ROUNDS) -> dict[str, float
     try:
         ref = ray.put(data)
         make = lambda i: RolloutActor.remote(f"bench-{i}", env_config, num_envs=NUM_ENVS,  # noqa: E731
-                                             horizon=HORIZON, seed=i, policy_hidden=HIDDEN, disc_hidden=HIDDEN)
+                                             horizon=HORIZON, seed=i, policy_hidden=HIDDEN, disc_hidden=PRESET.network.disc_hidden)
         actors = [make(0), make(1)]
         part = max(float(seconds), 0.05) / ROUND_SHARE
         for _ in range(rounds):

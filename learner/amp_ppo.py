@@ -93,6 +93,8 @@ class AMPPPO:
         self.amp_norm.update(np.concatenate([amp_obs, demos]))
         self.policy_version += 1
         self._keep_normalizers()
+        # Diagnostics of the update, beside the losses: is PPO's step small, does the discriminator still
+        # give the policy a slope (logits, accuracies, the share of samples it rewards with exactly 0)?
         return {
             "task_reward_mean": float(task.mean()), "style_reward_mean": float(style.mean()),
             "total_reward_mean": float(total.mean()),
@@ -101,6 +103,10 @@ class AMPPPO:
             "policy_loss": ppo_stats["policy_loss"], "value_loss": ppo_stats["value_loss"],
             "approx_kl": ppo_stats["approx_kl"], "clip_fraction": ppo_stats["clip_fraction"],
             "action_std": ppo_stats["std"], "explained_variance": ppo_stats["explained_variance"],
+            "policy_entropy": ppo_stats["entropy"], "action_mean_abs": ppo_stats["action_mean_abs"],
+            "ppo_epochs_run": float(ppo_stats["epochs_run"]),
+            "disc_agent_logit": disc_stats["disc_agent_logit"], "disc_demo_logit": disc_stats["disc_demo_logit"],
+            "style_reward_zero_share": float((style == 0).mean()),
             "policy_lag": float(self.policy_version - 1 - batch_version),
         }
 

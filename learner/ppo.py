@@ -215,7 +215,7 @@ class PPO:
                 for k, v in (("policy_loss", pg_loss.item()), ("value_loss", v_loss.item()),
                              ("entropy", ent.item()), ("bound_loss", b_loss.item()), ("approx_kl", approx_kl),
                              ("clip_fraction", clip_frac), ("actor_grad_norm", actor_gn),
-                             ("critic_grad_norm", critic_gn)):
+                             ("critic_grad_norm", critic_gn), ("action_mean_abs", mean.detach().abs().mean().item())):
                     sums[k] = sums.get(k, 0.0) + v
                 n_mb += 1
                 epoch_kl += approx_kl

@@ -22,6 +22,7 @@ observation is ``num_frames`` frames, oldest first, concatenated.
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -94,9 +95,13 @@ def features_from_kinematics(root_pos: np.ndarray, root_rot: np.ndarray, qpos: n
 
 
 class AmpObservation:
-    """AMP features of one model: per-frame features from MjData and stacking of ``num_frames`` frames."""
+    """AMP features of one model: per-frame features from MjData and stacking of ``num_frames`` frames.
 
-    def __init__(self, model: mujoco.MjModel, num_frames: int = 2):
+    ``excluded_joints``: hinge joints whose position and velocity columns the stacked observation (what
+    the discriminator sees) leaves out, e.g. a joint the clips never move; frames keep every feature.
+    """
+
+    def __init__(self, model: mujoco.MjModel, num_frames: int = 2, excluded_joints: Sequence[str] = ()):
         if int(num_frames) < 1:
             raise ValueError(f"num_frames must be >= 1, got {num_frames}")
         require_free_root(model, "the AMP observation")
@@ -119,7 +124,18 @@ class AmpObservation:
             self.layout[name] = slice(start, start + width)
             start += width
         self.frame_size = start
-        self.size = self.frame_size * self.num_frames
+        self.excluded_joints = tuple(excluded_joints)
+        dropped = []
+        for name in self.excluded_joints:
+            j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if j < 0 or model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                raise ValueError(f"excluded AMP joint {name!r} is not a hinge joint of the model")
+            dropped += [self.layout["joint_positions"].start + model.jnt_qposadr[j] - 7,
+                        self.layout["joint_velocities"].start + model.jnt_dofadr[j] - 6]
+        #: Frame columns the stacked observation keeps (all of them without excluded joints).
+        self.kept_columns = np.setdiff1d(np.arange(self.frame_size), dropped)
+        self._select = len(dropped) > 0
+        self.size = len(self.kept_columns) * self.num_frames
 
     def frame_times(self, times: np.ndarray, dt: float) -> np.ndarray:
         """(S, num_frames) times of the stacked frames that end at each of ``times`` (S,), ``dt`` apart,
@@ -157,10 +173,13 @@ class AmpObservation:
         return features_from_kinematics(root_pos, root_rot, qpos, qvel, key_pos)
 
     def stack(self, frames: np.ndarray) -> np.ndarray:
-        """Concatenate frames (..., num_frames, frame_size), oldest first, into (..., size)."""
+        """Concatenate frames (..., num_frames, frame_size), oldest first, into (..., size), leaving out
+        the excluded joints' columns."""
         frames = np.asarray(frames)
         if frames.shape[-2:] != (self.num_frames, self.frame_size):
             raise ValueError(f"expected (..., {self.num_frames}, {self.frame_size}) frames, got {frames.shape}")
+        if self._select:
+            frames = frames[..., self.kept_columns]
         return frames.reshape(frames.shape[:-2] + (self.size,))
 
     def new_history(self, frame: np.ndarray) -> np.ndarray:

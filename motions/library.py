@@ -29,7 +29,8 @@ class MotionLibrary:
 
     def __init__(self, clips: Sequence[MotionClip | str], model: mujoco.MjModel | None = None,
                  amp_num_frames: int = 2, amp_dt: float = 1.0 / 30.0,
-                 weights: Sequence[float] | None = None, *, grid_substeps: int = 8):
+                 weights: Sequence[float] | None = None, *, grid_substeps: int = 8,
+                 amp_excluded_joints: Sequence[str] = ()):
         if len(clips) == 0:
             raise MotionError("MotionLibrary: needs at least one clip")
         if not (amp_dt > 0 and math.isfinite(amp_dt)):
@@ -43,7 +44,7 @@ class MotionLibrary:
             if c.qpos.shape[1] != self.model.nq:
                 raise MotionError(f"MotionLibrary: clip {c.name} has nq {c.qpos.shape[1]}, model {self.model.nq}")
         self.weights = self._normalise_weights(weights, len(self.clips))
-        self.amp = AmpObservation(self.model, amp_num_frames)
+        self.amp = AmpObservation(self.model, amp_num_frames, amp_excluded_joints)
         self.amp_dt = float(amp_dt)
         self.grid_substeps = int(grid_substeps)
 
@@ -143,8 +144,7 @@ class MotionLibrary:
         w = (u - i0).astype(np.float32)[..., None]
         idx = self._grid_start[clip_ids][:, None] + i0
         f0 = self._table[idx]
-        out = f0 + w * (self._table[idx + 1] - f0)
-        return out.reshape(clip_ids.shape[0], self.amp.size)
+        return self.amp.stack(f0 + w * (self._table[idx + 1] - f0))
 
     def sample_amp_demos(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """n demonstration observations (n, amp_obs_size) float32 at random clips and times."""

@@ -8,15 +8,6 @@ from benchmarks import actors as benchmark
 from benchmarks.physics import PhysicsReplay
 from actors.sim_model import prepare_model
 from actors.env_config import EnvConfig
-from learner.app.config import preset_config
-
-
-def test_benchmark_measures_the_default_presets_actor():
-    cfg = preset_config("default", iterations=10)
-    assert benchmark.NUM_ENVS == cfg.run.envs_per_actor
-    assert benchmark.HORIZON == cfg.run.horizon
-    assert benchmark.HIDDEN == tuple(cfg.network.policy_hidden) == tuple(cfg.network.disc_hidden)
-    assert benchmark.INIT_LOG_STD == cfg.network.init_log_std
 
 
 def test_physics_replay_rejects_states_of_the_wrong_size():

@@ -180,6 +180,24 @@ def test_reference_state_init_matches_the_clip(env, t):
     assert np.abs(amp[:84] - amp[84:]).max() > 1e-3  # not a repeated frame
 
 
+def test_a_fixed_reference_frame_is_never_replaced_by_the_default_pose():
+    # With clip_id / time and no default_pose, every reset starts from that frame, also where the env's
+    # own draw would have picked the default pose (default_pose_share of the resets).
+    env = HumanoidEnv(EnvConfig(default_pose_share=0.5))
+    draws_default = 0
+    for seed in range(40):
+        env.reset(seed=seed)
+        draws_default += env.reset(seed=seed)[1]["default_pose"]
+        for options in ({"clip_id": 0, "time": 0.4}, {"clip_id": 0}, {"time": 0.4}):
+            obs, info = env.reset(seed=seed, options=options)
+            assert not info["default_pose"], (seed, options)
+            if "time" in options:
+                assert info["clip_time"] == 0.4
+                np.testing.assert_allclose(env.data.qpos[3:], env.library.clips[0].sample(0.4)[0][3:], atol=1e-12)
+        assert env.reset(seed=seed, options={"clip_id": 0, "default_pose": True})[1]["default_pose"]
+    assert 5 < draws_default < 35  # the seeds cover draws of both kinds
+
+
 def test_reference_state_stays_up_under_reference_pd_targets(env):
     clip = env.library.clips[0]
     for t in (0.0, 0.5, 1.0):

@@ -236,3 +236,35 @@ def test_stacking_helpers(amp):
     assert amp.stack(np.zeros((5, 2, 84))).shape == (5, 168)
     with pytest.raises(ValueError):
         amp.stack(np.zeros((3, 84)))
+
+
+def test_excluded_joints_leave_exactly_their_columns_out_on_both_sides():
+    from actors.env_config import EnvConfig
+    from actors.vec_env import VecHumanoidEnv
+
+    neck = ("neck_x", "neck_y", "neck_z")
+    model = load_model()
+    full, part = AmpObservation(model, 2), AmpObservation(model, 2, neck)
+    assert part.size == full.size - 2 * 2 * len(neck)
+    dropped = sorted(set(range(full.frame_size)) - set(part.kept_columns.tolist()))
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(1, model.njnt)]
+    jp, jv = full.layout["joint_positions"].start, full.layout["joint_velocities"].start
+    assert dropped == sorted([jp + names.index(n) for n in neck] + [jv + names.index(n) for n in neck])
+    frames = np.random.default_rng(0).normal(size=(3, 2, full.frame_size))
+    np.testing.assert_array_equal(part.stack(frames), frames[..., part.kept_columns].reshape(3, -1))
+
+    # The env's policy samples and the library's demonstrations are cut the same way.
+    lib_full = MotionLibrary(["walk"], model=model)
+    lib_part = MotionLibrary(["walk"], model=model, amp_excluded_joints=neck)
+    ids, times = np.zeros(4, dtype=np.int64), np.array([0.0, 0.3, 0.61, 1.1])
+    np.testing.assert_array_equal(lib_part.amp_demos(ids, times),
+                                  lib_full.amp_demos(ids, times).reshape(4, 2, -1)[..., part.kept_columns].reshape(4, -1))
+    env = VecHumanoidEnv(EnvConfig(amp_excluded_joints=neck), num_envs=3, seed=1)
+    env_full = VecHumanoidEnv(EnvConfig(), num_envs=3, seed=1)
+    (obs, info), (obs_full, info_full) = env.reset(seed=1), env_full.reset(seed=1)
+    np.testing.assert_array_equal(obs, obs_full)  # the policy still sees every joint
+    np.testing.assert_array_equal(info["amp_obs"], info_full["amp_obs"].reshape(3, 2, -1)[..., part.kept_columns].reshape(3, -1))
+    with pytest.raises(ValueError, match="not a hinge joint"):
+        AmpObservation(model, 2, ("root",))
+    with pytest.raises(ValueError, match="amp_excluded_joints"):
+        EnvConfig(amp_excluded_joints=("neck_x", ""))

@@ -40,7 +40,11 @@ def test_plot_writes_a_png(tmp_path):
     assert data.startswith(PNG_SIGNATURE)
     assert 20_000 < len(data) < 5_000_000
     assert [p.name for p in out.parent.iterdir()] == ["curves.png"]  # no temporary file left
-    assert len(PANELS) == 6
+    drawn = {key for _, left, right in PANELS for key, _ in left + right}
+    # The update diagnostics a user needs to see whether PPO and the discriminator are healthy.
+    assert {"approx_kl", "clip_fraction", "explained_variance", "action_std", "action_mean_abs",
+            "disc_agent_logit", "disc_demo_logit", "grad_penalty", "style_reward_zero_share",
+            "sample_seconds", "learner_seconds", "disc_agent_acc", "episode_length_mean"} <= drawn
 
 
 def test_plot_infers_total_steps_and_handles_empty_metrics(tmp_path):

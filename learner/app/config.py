@@ -17,6 +17,9 @@ from nets.networks import ACTIVATIONS
 from protocol.records_io import from_plain_dict, to_plain_dict
 
 PRESETS = ("default", "paper")
+#: The neck hinges: every shipped clip holds the neck still, so the default preset leaves it out of the
+#: discriminator's input (a policy's neck never is exactly still, and the discriminator would tell by it).
+NECK = ("neck_x", "neck_y", "neck_z")
 
 
 class ConfigError(ValueError):
@@ -165,8 +168,10 @@ def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:
 
     ``paper``: the seed paper's settings: 2 x 1024 networks, lr 2e-4 actor / 1e-3 critic, clip 0.2,
     discount 0.95, a 100,000-transition AMP replay buffer, minibatch 32, weights refreshed every 100
-    steps. ``default``: sized for a 2-core CPU (see README, "Presets"): 2 x 256 networks and larger
-    minibatches, everything else as the paper.
+    steps. ``default``: the recipe that learns on a 2-core CPU (docs/recipe.md): 2 x 256 networks,
+    4,096 transitions per update (64 envs x 64 steps), discount 0.99, KL-bounded PPO with an action
+    bounds loss, one discriminator step per update (LSGAN, gradient penalty 10, lr 5e-5), the neck left
+    out of the discriminator's input.
     """
     if name not in PRESETS:
         raise ConfigError(f"preset = {name!r}: expected one of {PRESETS}")
@@ -182,17 +187,21 @@ def _preset(name: str, **run_overrides: Any) -> TrainConfig:
     schedule = run_overrides.pop("schedule", "phased")
     alpha = run_overrides.pop("alpha", 0.9)
     update_interval = run_overrides.pop("update_interval", 100)
-    run = RunConfig(**run_overrides)
-    env = EnvConfig(motions=(run.motion,))
     if name == "paper":
+        run = RunConfig(**run_overrides)
+        env = EnvConfig(motions=(run.motion,))
         network = NetworkConfig(policy_hidden=(1024, 1024), disc_hidden=(1024, 1024))
         ppo = PPOConfig(clip_eps=0.2, actor_lr=2e-4, critic_lr=1e-3, gamma=0.95, minibatch_size=32)
         amp = AMPConfig(replay_size=100_000, disc_minibatch_size=32)
-    else:
+    else:  # the recipe measured on a 2-core CPU: docs/recipe.md
+        run = RunConfig(**{"envs_per_actor": 64, "horizon": 64, **run_overrides})
+        env = EnvConfig(motions=(run.motion,), amp_excluded_joints=NECK)
         network = NetworkConfig()
-        ppo = PPOConfig(clip_eps=0.2, actor_lr=2e-4, critic_lr=1e-3, gamma=0.95,
-                        minibatch_size=min(512, run.transitions_per_iteration))
-        amp = AMPConfig(replay_size=100_000, disc_minibatch_size=min(512, run.transitions_per_iteration))
+        batch = run.transitions_per_iteration
+        ppo = PPOConfig(clip_eps=0.2, actor_lr=2e-4, critic_lr=5e-4, gamma=0.99, lam=0.95, epochs=5,
+                        minibatch_size=min(1024, batch), target_kl=0.02, bound_loss_coef=10.0)
+        amp = AMPConfig(form="lsgan", gp_weight=10.0, disc_lr=5e-5, disc_epochs=1, replay_size=100_000,
+                        disc_minibatch_size=min(4096, batch))
     balancer = BalancerConfig(schedule=schedule, alpha=alpha, update_interval=update_interval,
                               total_steps=run.iterations)
     return TrainConfig(preset=name, run=run, env=env, network=network, ppo=ppo, amp=amp,

@@ -16,6 +16,13 @@ PANELS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[tuple[str, str], ...
     ("discriminator", (("disc_loss", "loss"),), (("disc_agent_acc", "agent acc"), ("disc_demo_acc", "demo acc"))),
     ("episodes", (("episode_length_mean", "length (steps)"),), (("fall_rate", "fall rate"),)),
     ("PPO losses", (("policy_loss", "policy"),), (("value_loss", "value"),)),
+    ("PPO update size", (("approx_kl", "approx KL"),), (("clip_fraction", "clip fraction"),
+                                                         ("explained_variance", "explained variance"))),
+    ("discriminator logits", (("disc_demo_logit", "demo"), ("disc_agent_logit", "agent")),
+     (("style_reward_zero_share", "share of zero style reward"),)),
+    ("policy", (("action_mean_abs", "mean |action mean|"), ("action_std", "action std")),
+     (("grad_penalty", "disc gradient penalty"),)),
+    ("seconds per step", (("sample_seconds", "sampling"), ("learner_seconds", "learner")), ()),
 )
 
 

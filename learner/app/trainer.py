@@ -13,7 +13,7 @@ from typing import Any
 import ray
 import torch
 
-import motions
+from actors.batch import motion_library
 from actors.env import HumanoidEnv
 from actors.ray_setup import start_ray
 from actors.rollout import RolloutActor
@@ -53,8 +53,7 @@ class Trainer:
         namespace = ray.get_runtime_context().namespace
 
         # Sizes come from the model and clip, as the actors will build them.
-        library = motions.MotionLibrary(list(config.env.motions), amp_num_frames=config.env.amp_num_frames,
-                                        amp_dt=config.env.control_dt)
+        library = motion_library(config.env)
         env = HumanoidEnv(config.env, library=library)
         actor_critic = ActorCritic(env.observation_size, env.action_size, net.policy_hidden, net.activation,
                                    net.init_log_std, learn_std=net.learn_std)
@@ -135,7 +134,9 @@ class Trainer:
                     # while the learner learns from batch s.
                     next_weights = self.balancer.step(self.step + 1)
                     pending = self._submit(self._broadcast(next_weights))
+                t_learn = time.perf_counter()
                 stats = self.algorithm.update(batches, weights)
+                learner_seconds = time.perf_counter() - t_learn
                 n = sum(b["task_rewards"].size for b in batches)
                 self.env_steps += n
                 dt = time.perf_counter() - t0
@@ -145,6 +146,7 @@ class Trainer:
                           "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
                           "iteration_seconds": dt, "balancer_restarts": self.balancer.restarts,
                           "sample_seconds": max(b["sample_seconds"] for b in batches),
+                          "learner_seconds": learner_seconds,
                           **_episode_stats(batches), **stats}
                 self.metrics.log(record)
                 last = record
