@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench venv clean prometheus
+.PHONY: run test bench venv clean prometheus gl
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -13,10 +13,18 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
-# The main job: a short phased-AMP training run on walk (~5 min on 2 cores), then its evaluation.
-RUN_DIR ?= runs/walk-phased
-RUN_ARGS ?= --motion walk --schedule phased --iterations 1200 --update-interval 10 --overlap --seed 0
-run: $(STAMP)
+# The main job: the shipped walk policy evaluated and rendered (seconds), then a short phased-AMP training
+# run on walk (a few minutes on 2 cores; it learns to stay up longer, not yet to walk), evaluated and rendered.
+PRETRAINED ?= pretrained/walk
+RUN_DIR ?= runs/walk-short
+RUN_ARGS ?= --motion walk --schedule phased --iterations 300 --update-interval 10 --seed 0
+run: $(STAMP) gl
+	@mkdir -p runs
+	@echo "== the shipped walk policy ($(PRETRAINED)): 20 evaluation episodes and a video =="
+	$(BIN)/phased-amp eval --run $(PRETRAINED) --out runs/pretrained-walk-eval.json > /dev/null
+	@$(BIN)/python -c "import json; r = json.load(open('runs/pretrained-walk-eval.json')); print('  fall rate %.2f, episode length %.0f of 300 steps, forward speed %.2f of the clip\'s %.2f m/s, pose error %.3f, %.2f targets per episode' % (r['fall_rate'], r['episode_length_mean'], r['forward_speed_mean'], r['clip_speed'], r['pose_error'], r['targets_per_episode']))"
+	$(BIN)/phased-amp render --run $(PRETRAINED) --out runs/pretrained-walk.mp4
+	@echo "== a short training run on walk ($(RUN_DIR)): about 1.2 M env steps; the shipped policy took 9.8 M =="
 	@if [ -f $(RUN_DIR)/summary.json ]; then \
 	  echo "$(RUN_DIR) already holds a finished run: evaluating it (rm -r $(RUN_DIR) to train afresh)"; \
 	elif ls $(RUN_DIR)/checkpoints/step-*.pt >/dev/null 2>&1; then \
@@ -24,8 +32,17 @@ run: $(STAMP)
 	else \
 	  $(BIN)/phased-amp train $(RUN_ARGS) --out $(RUN_DIR); \
 	fi
-	$(BIN)/phased-amp eval --run $(RUN_DIR) --episodes 10
-	@echo "curves: $(RUN_DIR)/curves.png   metrics: $(RUN_DIR)/metrics.jsonl   evaluation: $(RUN_DIR)/eval.json"
+	$(BIN)/phased-amp eval --run $(RUN_DIR) > /dev/null
+	@$(BIN)/python -c "import json; r = json.load(open('$(RUN_DIR)/eval.json')); print('  short run: fall rate %.2f, episode length %.0f of 300 steps, pose error %.3f (it stays up longer than an untrained policy, about 21 steps, but does not walk yet)' % (r['fall_rate'], r['episode_length_mean'], r['pose_error']))"
+	$(BIN)/phased-amp render --run $(RUN_DIR) --out $(RUN_DIR)/walk.mp4 --seconds 4
+	@echo "videos: runs/pretrained-walk.mp4 $(RUN_DIR)/walk.mp4   curves: $(RUN_DIR)/curves.png   evaluation: $(RUN_DIR)/eval.json"
+
+# Offscreen rendering needs an EGL or OSMesa library: install Debian's when neither is there.
+gl:
+	@ldconfig -p | grep -q 'libEGL.so.1\|libOSMesa.so' || { \
+	  echo "installing Debian's EGL/OSMesa libraries (offscreen rendering)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 >/dev/null; }
 
 # The monitoring tests start a real Prometheus on loopback: install Debian's package when it is missing.
 prometheus:
@@ -34,7 +51,7 @@ prometheus:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends prometheus >/dev/null; }
 
-test: $(STAMP) prometheus
+test: $(STAMP) prometheus gl
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: $(STAMP)

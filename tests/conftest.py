@@ -2,6 +2,10 @@
 
 import pytest
 
+from learner.app.gl import choose_gl_backend
+
+choose_gl_backend()  # offscreen rendering in the render tests; MuJoCo reads it when first imported
+
 
 @pytest.fixture(scope="session")
 def ray_local():

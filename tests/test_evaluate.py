@@ -188,6 +188,47 @@ def test_evaluate_untrained_policy(short_env):
     assert evaluate_policy(policy, env, episodes=1, seed=5)["disc_reward"] is None
 
 
+def test_evaluation_alternates_reference_and_default_pose_starts_and_measures_speed(short_env):
+    env = short_env
+    policy = untrained_policy(env, SMALL_NET, seed=0)
+    result = evaluate_policy(policy, env, episodes=4, seed=2)
+    assert result["starts"] == "alternate"
+    ref, default = result["from_reference"], result["from_default_pose"]
+    assert ref["episodes"] == default["episodes"] == 2
+    assert result["fall_rate"] == pytest.approx((ref["fall_rate"] + default["fall_rate"]) / 2)
+    assert result["episode_length_mean"] == pytest.approx((ref["episode_length_mean"]
+                                                           + default["episode_length_mean"]) / 2)
+    assert result["clip_speed"] == pytest.approx(env.library.clips[0].speed)
+    assert result["speed_ratio"] == pytest.approx(result["forward_speed_mean"] / result["clip_speed"])
+    # The env's own draw is still available; both kinds of start are what the halves say they are.
+    assert "from_reference" not in evaluate_policy(policy, env, episodes=2, seed=2, starts="env")
+    for default_pose in (False, True):
+        assert env.reset(seed=3, options={"default_pose": default_pose})[1]["default_pose"] is default_pose
+    with pytest.raises(ValueError, match="starts"):
+        evaluate_policy(policy, env, episodes=1, starts="sometimes")
+
+
+def test_forward_speed_is_the_root_velocity_along_the_heading():
+    # Driving the PD targets with a walking clip's own joint angles from a clip start moves the root
+    # forward, along its heading: a positive share of the clip's speed.
+    env = HumanoidEnv(EnvConfig(episode_seconds=0.4))
+    clip = env.library.clips[0]
+
+    class ClipTargets(torch.nn.Module):  # a policy that outputs the clip's next joint angles
+        obs_size, action_size = env.observation_size, env.action_size
+
+        def __init__(self):
+            super().__init__()
+            self.t = 0.0
+
+        def act(self, obs, deterministic=True, generator=None):
+            self.t += env.config.control_dt
+            return torch.as_tensor(env.action_for_targets(clip.sample(self.t)[0][7:]))[None], None, None
+
+    result = evaluate_policy(ClipTargets(), env, episodes=1, seed=0)
+    assert 0.2 < result["speed_ratio"] < 1.5, result["speed_ratio"]
+
+
 def test_evaluate_policy_rejects_a_policy_of_other_sizes(short_env):
     with pytest.raises(ValueError, match="obs"):
         evaluate_policy(ActorCritic(10, short_env.action_size, (8,)), short_env, episodes=1)

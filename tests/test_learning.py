@@ -1,34 +1,55 @@
-"""A learning check that can fail: a few minutes of training on walk must beat the untrained policy.
+"""A learning check that can fail: a short training run on walk must make healthy updates and progress.
 
-Both policies are scored by the same judge (the trained run's discriminator and normalisers) on the
-same evaluation episodes (deterministic mean actions, fixed seed). Measured on this 2-core machine
-(`pytest -s tests/test_learning.py`, ~60 s; default preset: 1 actor x 32 envs, overlap on): after 300
-learner steps (307k env steps) the mean episode length went from 20.8 control steps (untrained) to
-30.1 (32.5 in an earlier 2-actor run) and the style reward from 0.022 to 0.205. The test asks for
-under half of each gain (+5 steps, +0.03), so run-to-run spread does not make it flaky while a learner
-that learns nothing still fails it.
+Healthy: PPO steps stay small (approx KL near the recipe's target, clip fraction well under a half) and the
+discriminator does not win from the start (its accuracy on agent samples is below 0.99 at some point after
+the warm-up). Progress: the training episodes get longer, and the trained policy beats the untrained one
+under the same judge (the trained run's discriminator and normalisers, the same evaluation episodes).
+Thresholds are about half of what the default recipe reaches in this many steps on this machine
+(`pytest -s tests/test_learning.py` prints the figures), so run-to-run spread does not make the test flaky
+while a learner that learns nothing, or takes huge steps, fails it.
 """
+import statistics
+
 import pytest
 
 from learner.app.config import preset_config
 from learner.app.evaluate import evaluate_policy, load_run, untrained_policy
+from learner.app.monitoring import read_metrics
 from learner.app.trainer import Trainer
 
-ITERATIONS = 300
+ITERATIONS = 150
+WARMUP = 10
+WINDOW = 30
+MIN_EXTRA_TRAINING_EPISODE_STEPS = 5.0
 MIN_EXTRA_EPISODE_STEPS = 5.0
 MIN_EXTRA_STYLE_REWARD = 0.03
 
 
 @pytest.mark.slow
-def test_training_on_walk_beats_the_untrained_policy(ray_local, tmp_path):
+def test_training_on_walk_makes_healthy_updates_and_progress(ray_local, tmp_path):
     run_dir = tmp_path / "walk"
-    cfg = preset_config("default", iterations=ITERATIONS, update_interval=10, overlap=True, seed=0,
-                        out=str(run_dir), checkpoint_every=ITERATIONS)
+    cfg = preset_config("default", iterations=ITERATIONS, update_interval=10, seed=0, out=str(run_dir),
+                        checkpoint_every=ITERATIONS)
     trainer = Trainer(cfg, run_dir, quiet=True)
     try:
         trainer.train()
     finally:
         trainer.close()
+    records = read_metrics(run_dir / "metrics.jsonl")
+    assert [r["step"] for r in records] == list(range(ITERATIONS))
+    after = records[WARMUP:]
+    kl = statistics.median(r["approx_kl"] for r in after)
+    clip = statistics.median(r["clip_fraction"] for r in after)
+    agent_acc = min(r["disc_agent_acc"] for r in after)
+    lengths = [r["episode_length_mean"] for r in records if r["episode_length_mean"] is not None]
+    first, last = statistics.mean(lengths[:WINDOW]), statistics.mean(lengths[-WINDOW:])
+    print(f"median approx KL {kl:.4f}, median clip fraction {clip:.3f}, lowest agent accuracy {agent_acc:.3f}, "
+          f"training episode length {first:.1f} -> {last:.1f}")
+    assert kl <= 2.5 * cfg.ppo.target_kl, kl
+    assert clip < 0.5, clip
+    assert agent_acc < 0.99, agent_acc
+    assert last >= first + MIN_EXTRA_TRAINING_EPISODE_STEPS, (first, last)
+
     run = load_run(run_dir)
     judge = dict(obs_norm=run.obs_norm, discriminator=run.discriminator, amp_norm=run.amp_norm,
                  style_form=run.config.amp.form, episodes=12, seed=123)

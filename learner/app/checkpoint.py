@@ -15,6 +15,12 @@ FORMAT = "phased-amp-checkpoint"
 FORMAT_VERSION = 1
 REQUIRED_KEYS = ("format", "format_version", "step", "env_steps", "policy_version", "ppo", "amp",
                  "obs_norm", "amp_norm", "balancer", "actors", "rng", "config")
+#: An exported policy (``export_policy``): what evaluation and rendering read, none of the resume state.
+POLICY_KIND = "policy"
+POLICY_KEYS = ("format", "format_version", "kind", "step", "env_steps", "policy_version", "ppo", "amp",
+               "obs_norm", "amp_norm", "config")
+#: Run-folder files an export copies beside the policy, where the run has them.
+EXPORTED_FILES = ("config.json", "metrics.jsonl", "summary.json", "eval.json", "curves.png")
 _NAME = re.compile(r"^step-(\d{7,})\.pt$")
 
 
@@ -56,8 +62,9 @@ def latest_checkpoint(run_dir: Path) -> Path:
     return found[-1]
 
 
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Load and check a checkpoint; any problem is a CheckpointError naming the file."""
+def load_checkpoint(path: Path, policy_ok: bool = False) -> dict[str, Any]:
+    """Load and check a training checkpoint (with ``policy_ok``, an exported policy too); any problem is a
+    CheckpointError naming the file."""
     path = Path(path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -70,10 +77,37 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if state.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: checkpoint format version {state.get('format_version')!r}, "
                               f"this phased-amp reads {FORMAT_VERSION}")
-    missing = [k for k in REQUIRED_KEYS if k not in state]
+    if state.get("kind") == POLICY_KIND:
+        if not policy_ok:
+            raise CheckpointError(f"{path}: an exported policy, not a training checkpoint (it cannot be resumed)")
+        required = POLICY_KEYS
+    else:
+        required = REQUIRED_KEYS
+    missing = [k for k in required if k not in state]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {missing}")
     return state
+
+
+def export_policy(run_dir: Path, out_dir: Path) -> Path:
+    """Write the latest checkpoint's policy, value function, discriminator and normalisers (no optimiser,
+    replay, balancer or actor state) as ``out_dir/checkpoints/step-N.pt``, with the run's files beside
+    it; ``phased-amp eval`` and ``render`` read the folder like a run. Returns the policy file."""
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    state = load_checkpoint(latest_checkpoint(run_dir), policy_ok=True)
+    policy = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": POLICY_KIND,
+              "step": state["step"], "env_steps": state["env_steps"], "policy_version": state["policy_version"],
+              "ppo": {"actor_critic": state["ppo"]["actor_critic"]},
+              "amp": {"discriminator": state["amp"]["discriminator"]},
+              "obs_norm": state["obs_norm"], "amp_norm": state["amp_norm"], "config": state["config"]}
+    folder = checkpoint_dir(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in EXPORTED_FILES:
+        if (run_dir / name).is_file():
+            write_atomic(out_dir / name, (run_dir / name).read_bytes())
+    path = folder / f"step-{int(state['step']):07d}.pt"
+    write_atomic(path, lambda f: torch.save(policy, f), check=lambda p: load_checkpoint(p, policy_ok=True))
+    return path
 
 
 def to_torch_tree(obj: Any) -> Any:

@@ -120,12 +120,47 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from learner.app.evaluate import evaluate_run
 
     try:
-        result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed)
+        if args.episodes < 1 or args.seed < 0:
+            raise ConfigError(f"--episodes must be >= 1 and --seed >= 0 (got {args.episodes}, {args.seed})")
+        out = Path(args.out) if args.out else Path(args.run) / "eval.json"
+        result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed, out=out)
     except (CheckpointError, ConfigError) as exc:
         print(f"phased-amp eval: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(result, indent=2, sort_keys=True))
-    print(f"wrote {Path(args.run) / 'eval.json'}")
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from learner.app.gl import choose_gl_backend
+
+    choose_gl_backend()  # before anything imports mujoco
+    from learner.app.checkpoint import CheckpointError
+    from learner.app.config import ConfigError
+    from learner.app.render import render_run
+
+    try:
+        result = render_run(Path(args.run), Path(args.out), seconds=args.seconds, seed=args.seed,
+                            from_default_pose=args.from_default_pose, width=args.width, height=args.height,
+                            fps=args.fps, reference=not args.no_reference)
+    except (CheckpointError, ConfigError, ValueError) as exc:
+        print(f"phased-amp render: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {result['out']}: {result['frames']} frames, {result['seconds']:.1f} s simulated"
+          f"{', the character fell' if result['fell'] else ''} ({result['checkpoint']}, MUJOCO_GL={result['backend']})")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from learner.app.checkpoint import CheckpointError, export_policy
+
+    try:
+        path = export_policy(Path(args.run), Path(args.out))
+    except (CheckpointError, OSError) as exc:
+        print(f"phased-amp export: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) and the run's files beside it in {args.out}")
     return 0
 
 
@@ -148,6 +183,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("render", help="render a run's policy beside its reference clip to an MP4 or GIF")
+    p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
+    p.add_argument("--out", required=True, help="video file, .mp4 or .gif")
+    p.add_argument("--seconds", type=float, default=8.0, help="simulated seconds (default 8; less if it falls)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode's start and targets")
+    p.add_argument("--from-default-pose", action="store_true", help="start from the default pose, not a clip frame")
+    p.add_argument("--width", type=int, default=480)
+    p.add_argument("--height", type=int, default=360)
+    p.add_argument("--fps", type=int, default=30, help="frames per second (at most the control rate, 30)")
+    p.add_argument("--no-reference", action="store_true", help="leave the reference clip out of the picture")
+    p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser("export", help="write a run's policy (no training state) to a small folder eval/render read")
+    p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
+    p.add_argument("--out", required=True, help="folder to write (config.json, checkpoints/, metrics, plots)")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("ray-config", help="print the Ray system config a cluster head needs (ray start --system-config)")
     p.set_defaults(func=_cmd_ray_config)
@@ -176,8 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="evaluate a trained run (writes DIR/eval.json)")
     p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
-    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes, half from reference states, half from the default pose (default 20)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="where to write the figures (default RUN/eval.json)")
     p.set_defaults(func=_cmd_eval)
     return parser
 

@@ -17,8 +17,10 @@ from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_chec
 from learner.app.config import ConfigError, NetworkConfig, TrainConfig
 from learner.app.files import write_json_atomic
 from motions.pose_error import PoseErrorMetric
+from motions.rotations import heading_angle
 
 EVAL_FILE = "eval.json"
+START_MODES = ("alternate", "env")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -69,7 +71,7 @@ def load_run(run_dir: Path, seed: int | None = None) -> RunArtifacts:
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)
     path = latest_checkpoint(run_dir)
-    state = load_checkpoint(path)
+    state = load_checkpoint(path, policy_ok=True)
     env = HumanoidEnv(config.env)
     net = config.network
     actor_critic = ActorCritic(env.observation_size, env.action_size, net.policy_hidden, net.activation,
@@ -114,14 +116,17 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
                     discriminator: Discriminator | None = None,
                     amp_norm: RunningNormalizer | None = None, style_form: str = "lsgan",
                     episodes: int = 10, seed: int = 0, deterministic: bool = True,
-                    pose_metric: PoseErrorMetric | None = None, max_steps: int | None = None) -> dict[str, Any]:
+                    pose_metric: PoseErrorMetric | None = None, max_steps: int | None = None,
+                    starts: str = "alternate") -> dict[str, Any]:
     """Run ``episodes`` full episodes of ``actor_critic`` in ``env`` and return the metrics dict.
 
     ``env``: a HumanoidEnv (reset here with ``seed``) or an EnvConfig to build one from.
     ``obs_norm`` / ``amp_norm``: normalisers applied before the policy / the discriminator (None: the
     raw observation). ``discriminator`` None: ``disc_reward`` is None. ``pose_metric``: default one
     built on the env's motion clips. ``max_steps``: optional cap on the control steps of one episode
-    (below the env's time limit; an episode cut by it counts as not fallen).
+    (below the env's time limit; an episode cut by it counts as not fallen). ``starts``: "alternate"
+    (even episodes from a random reference-clip state, odd ones from the default standing pose) or "env"
+    (the env's own draw).
 
     Returns (episodes run one after another in one env, seeded once with ``seed``):
     ``disc_reward`` (mean per-step style reward of the discriminator, None without one); ``pose_error`` and
@@ -131,10 +136,14 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     of episodes that terminated, numerically unstable ones also counted in ``unstable_episodes``);
     ``episode_length_mean`` (control steps), ``episode_return_mean`` (summed r_task), ``task_reward_mean``,
     ``steps``, ``episodes``, ``seed`` and ``deterministic`` (mean action, else sampled with a generator
-    seeded with ``seed``).
+    seeded with ``seed``); ``forward_speed_mean`` (root velocity along the heading, m/s, over every
+    step), ``clip_speed`` (the clips' mean speed) and their ratio ``speed_ratio``; with alternating starts,
+    ``from_reference`` and ``from_default_pose`` hold each half's fall rate and episode length.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if starts not in START_MODES:
+        raise ValueError(f"starts must be one of {START_MODES}, got {starts!r}")
     env = HumanoidEnv(env) if isinstance(env, EnvConfig) else env
     if actor_critic.obs_size != env.observation_size or actor_critic.action_size != env.action_size:
         raise ValueError(f"policy sizes (obs {actor_critic.obs_size}, action {actor_critic.action_size}) do not "
@@ -147,11 +156,10 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     actor_critic.eval()
 
     lengths, returns, targets, terminated_eps, unstable_eps = [], [], [], 0, 0
-    qpos_frames, amp_frames, task_rewards = [], [], []
-    obs, _ = env.reset(seed=int(seed))
+    qpos_frames, qvel_frames, amp_frames, task_rewards, fell = [], [], [], [], []
     for episode in range(int(episodes)):
-        if episode:
-            obs, _ = env.reset()
+        options = {"default_pose": bool(episode % 2)} if starts == "alternate" else None
+        obs, _ = env.reset(seed=int(seed) if episode == 0 else None, options=options)
         steps, ret, info = 0, 0.0, {"targets_reached": 0, "unstable": False}
         while True:
             x = obs[None] if obs_norm is None else obs_norm.normalize(obs[None])
@@ -161,7 +169,9 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
             steps += 1
             ret += reward
             task_rewards.append(reward)
-            qpos_frames.append(env.data.qpos.copy())
+            data = env.data
+            qpos_frames.append(data.qpos.copy())
+            qvel_frames.append(data.qvel[:2].copy())
             amp_frames.append(info["amp_obs"])
             if terminated or truncated or (max_steps is not None and steps >= max_steps):
                 break
@@ -169,6 +179,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
         returns.append(ret)
         targets.append(info["targets_reached"])
         terminated_eps += int(terminated)
+        fell.append(bool(terminated))
         unstable_eps += int(info["unstable"])
     if was_training:
         actor_critic.train()
@@ -182,6 +193,10 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
         amp = torch.as_tensor(amp, dtype=torch.float32)
         disc_reward = float(discriminator.style_reward(amp, style_form, normalizer=amp_norm).mean())
 
+    heading = heading_angle(qpos[:, 3:7])
+    vel = np.stack(qvel_frames)
+    forward = np.nan_to_num(vel[:, 0] * np.cos(heading) + vel[:, 1] * np.sin(heading))
+    clip_speed = float(np.mean([c.speed for c in env.library.clips]))
     n = int(episodes)
     fall_rate = terminated_eps / n
     no_fall_share = 1.0 - fall_rate
@@ -206,12 +221,27 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
         "episodes": n,
         "seed": int(seed),
         "deterministic": bool(deterministic),
+        "forward_speed_mean": float(forward.mean()),
+        "clip_speed": clip_speed,
+        "speed_ratio": float(forward.mean()) / clip_speed if clip_speed > 0 else None,
+        "starts": starts,
+        **({"from_reference": _half(lengths[0::2], fell[0::2]), "from_default_pose": _half(lengths[1::2], fell[1::2])}
+           if starts == "alternate" else {}),
     }
 
 
-def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0, deterministic: bool = True) -> dict[str, Any]:
-    """Evaluate the latest checkpoint of ``run_dir`` (see the module docstring); writes ``RUN/eval.json``
-    atomically and returns the same dict (with ``step``, ``env_steps``, ``checkpoint``, ``motions``).
+def _half(lengths: list[int], fell: list[bool]) -> dict[str, Any]:
+    """Fall rate and mean episode length of some of the episodes (None where there are none)."""
+    if not lengths:
+        return {"episodes": 0, "fall_rate": None, "episode_length_mean": None}
+    return {"episodes": len(lengths), "fall_rate": float(np.mean(fell)), "episode_length_mean": float(np.mean(lengths))}
+
+
+def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic: bool = True,
+                 out: Path | None = None) -> dict[str, Any]:
+    """Evaluate the latest checkpoint of ``run_dir`` (see :func:`evaluate_policy`); writes ``out`` (default
+    ``RUN/eval.json``) atomically and returns the same dict (with ``step``, ``env_steps``, ``checkpoint``,
+    ``motions``).
 
     Raises CheckpointError naming the file for a missing / invalid config.json or checkpoint.
     """
@@ -221,6 +251,6 @@ def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0, deterministic
                              seed=seed, deterministic=deterministic)
     result.update({"step": run.step, "env_steps": run.env_steps, "checkpoint": run.checkpoint.name,
                    "motions": list(run.config.env.motions)})
-    write_json_atomic(run.run_dir / EVAL_FILE, result)
+    write_json_atomic(run.run_dir / EVAL_FILE if out is None else Path(out), result)
     return result
 
