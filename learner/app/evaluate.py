@@ -155,7 +155,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     was_training = actor_critic.training
     actor_critic.eval()
 
-    lengths, returns, targets, terminated_eps, unstable_eps = [], [], [], 0, 0
+    lengths, returns, targets, unstable_eps = [], [], [], 0
     qpos_frames, qvel_frames, amp_frames, task_rewards, fell = [], [], [], [], []
     for episode in range(int(episodes)):
         options = {"default_pose": bool(episode % 2)} if starts == "alternate" else None
@@ -178,7 +178,6 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
         lengths.append(steps)
         returns.append(ret)
         targets.append(info["targets_reached"])
-        terminated_eps += int(terminated)
         fell.append(bool(terminated))
         unstable_eps += int(info["unstable"])
     if was_training:
@@ -198,7 +197,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     forward = np.nan_to_num(vel[:, 0] * np.cos(heading) + vel[:, 1] * np.sin(heading))
     clip_speed = float(np.mean([c.speed for c in env.library.clips]))
     n = int(episodes)
-    fall_rate = terminated_eps / n
+    fall_rate = sum(fell) / n
     no_fall_share = 1.0 - fall_rate
     targets_per_episode = float(np.mean(targets))
     mean = lambda key: float(pose[key].mean()) if pose is not None else None  # noqa: E731
