@@ -34,7 +34,7 @@ class NetworkConfig:
     activation: str = "relu"
     # AMP (IsaacGymEnvs) samples with a fixed, small std: exp(-2.9) = 0.055 of the normalised PD target
     # range. A large learnable std (e.g. exp(-1) = 0.37) makes the motion so jittery that the
-    # discriminator separates it at once and the style reward carries no signal (measured, README).
+    # discriminator separates it at once and the style reward carries no signal.
     init_log_std: float = -2.9
     learn_std: bool = False
 
@@ -58,9 +58,8 @@ class RunConfig:
     """What to run and where: sizes of the distributed sampling, counters, output and cluster."""
     motion: str = "walk"
     iterations: int = 300
-    # Sized for a 2-core machine (measured, README "Presets"): one actor with 32 envs on one core and a
-    # one-thread learner on the other beat two actors sharing both cores with the learner (5.7k vs
-    # 4.4k env steps/s with overlap). On more cores, raise --actors.
+    # The field defaults are the paper preset's sampling; the default preset sets 64 envs x 64 steps.
+    # On more cores, raise --actors.
     actors: int = 1
     envs_per_actor: int = 32
     horizon: int = 32

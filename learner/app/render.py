@@ -62,7 +62,7 @@ def render_run(run_dir: Path, out: Path, *, seconds: float = 8.0, seed: int = 0,
                 scene = renderer.scene
                 if reference:
                     _add_reference(model, ref_data, clip, clip_t0 + steps / control_hz, data.qpos, heading,
-                                   option, perturb, scene)
+                                   left, option, perturb, scene)
                 _add_target(scene, info["target_xy"])
                 frames.append(renderer.render().copy())
             if steps >= max_steps or fell:
@@ -80,13 +80,13 @@ def render_run(run_dir: Path, out: Path, *, seconds: float = 8.0, seed: int = 0,
             "backend": current_gl_backend(), "checkpoint": run.checkpoint.name, "from_default_pose": bool(from_default_pose)}
 
 
-def _add_reference(model, ref_data, clip, t, policy_qpos, heading, option, perturb, scene) -> None:
-    """Add the clip's pose at time ``t`` to ``scene``: beside the policy, turned to its heading, tinted."""
+def _add_reference(model, ref_data, clip, t, policy_qpos, heading, left, option, perturb, scene) -> None:
+    """Add the clip's pose at time ``t`` to ``scene``: beside the policy (``left`` of it, a unit vector),
+    turned to its ``heading``, tinted."""
     qpos, _ = clip.sample(t)
     turn = heading - float(heading_angle(qpos[3:7]))
     ref_data.qpos[:] = qpos
     ref_data.qpos[3:7] = quat_mul(yaw_quat(np.array(turn)), qpos[3:7])
-    left = np.array([-np.sin(heading), np.cos(heading)])
     ref_data.qpos[0:2] = policy_qpos[0:2] + REFERENCE_OFFSET * left
     mujoco.mj_kinematics(model, ref_data)
     first = scene.ngeom
