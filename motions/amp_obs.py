@@ -137,6 +137,25 @@ class AmpObservation:
         self._select = len(dropped) > 0
         self.size = len(self.kept_columns) * self.num_frames
 
+    @property
+    def column_names(self) -> list[str]:
+        """Names of the stacked observation's ``size`` columns, e.g. ``f1.joint_positions.right_knee``
+        (``f0`` the oldest frame), ``f0.root_rotation.z_axis.x``, ``f1.key_body_positions.head.z``."""
+        joints = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(self.model.njnt)
+                  if self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        detail = {
+            "root_height": [""],
+            "root_rotation": [f".{axis}_axis.{c}" for axis in "xz" for c in "xyz"],
+            "root_linear_velocity": [f".{c}" for c in "xyz"],
+            "root_angular_velocity": [f".{c}" for c in "xyz"],
+            "joint_positions": [f".{j}" for j in joints],
+            "joint_velocities": [f".{j}" for j in joints],
+            "key_body_positions": [f".{b}.{c}" for b in KEY_BODIES for c in "xyz"],
+        }
+        frame = [group + d for group in self.layout for d in detail[group]]
+        kept = [frame[c] for c in self.kept_columns]
+        return [f"f{k}.{name}" for k in range(self.num_frames) for name in kept]
+
     def frame_times(self, times: np.ndarray, dt: float) -> np.ndarray:
         """(S, num_frames) times of the stacked frames that end at each of ``times`` (S,), ``dt`` apart,
         oldest first."""

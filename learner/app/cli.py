@@ -1,7 +1,8 @@
 """The `phased-amp` command line: the one entry point users run.
 
 Sub-commands: `motions` lists the shipped reference clips, `bench` runs the shipped benchmarks,
-`train` runs AMP training (local Ray by default, a cluster with --address), `eval` scores a run.
+`train` runs AMP training (local Ray by default, a cluster with --address), `eval` scores a run,
+`diagnose` shows what tells its motion from the clip.
 Each sub-command imports only what it needs, so `phased-amp motions` starts in well under a second.
 """
 from __future__ import annotations
@@ -164,6 +165,23 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_diagnose(args: argparse.Namespace) -> int:
+    from learner.app.checkpoint import CheckpointError
+    from learner.app.config import ConfigError
+    from learner.app.diagnose import diagnose_run, format_report
+
+    try:
+        result = diagnose_run(Path(args.run), num_envs=args.envs, steps=args.steps, seed=args.seed,
+                              top=args.top, out=Path(args.out) if args.out else None)
+    except (CheckpointError, ConfigError, ValueError) as exc:
+        print(f"phased-amp diagnose: {exc}", file=sys.stderr)
+        return 2
+    print(format_report(result))
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_ray_config(args: argparse.Namespace) -> int:
     from actors.ray_setup import ray_system_config
 
@@ -200,6 +218,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
     p.add_argument("--out", required=True, help="folder to write (config.json, checkpoints/, metrics, plots)")
     p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("diagnose", help="what tells a run's motion from its clip: discriminator view and "
+                                        "per-feature separability of fresh rollouts")
+    p.add_argument("--run", required=True, help="run folder written by `phased-amp train` (or an export)")
+    p.add_argument("--envs", type=int, default=32, help="parallel envs of the rollouts (default 32)")
+    p.add_argument("--steps", type=int, default=200, help="control steps per env (default 200)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--top", type=int, default=15, help="single columns to list (default 15)")
+    p.add_argument("--out", default=None, help="also write the figures to this JSON file")
+    p.set_defaults(func=_cmd_diagnose)
 
     p = sub.add_parser("ray-config", help="print the Ray system config a cluster head needs (ray start --system-config)")
     p.set_defaults(func=_cmd_ray_config)
