@@ -50,7 +50,8 @@ MAX_ABS_QVEL = 1e3
 def motion_library(config: EnvConfig, model: mujoco.MjModel | None = None) -> motions.MotionLibrary:
     """The motion library of ``config``: its clips, with the AMP observation its envs produce."""
     return motions.MotionLibrary(list(config.motions), model=model, amp_num_frames=config.amp_num_frames,
-                                 amp_dt=config.control_dt, amp_excluded_joints=config.amp_excluded_joints)
+                                 amp_dt=config.control_dt, amp_excluded_joints=config.amp_excluded_joints,
+                                 mirror=config.mirror_clips)
 
 
 class HumanoidBatch:

@@ -41,6 +41,8 @@ class EnvConfig:
     amp_num_frames:          frames stacked in the AMP observation (spaced one control step apart).
     amp_excluded_joints:     hinge joints the AMP observation (the discriminator's input) leaves out, e.g.
                              the neck, which the shipped clips never move.
+    mirror_clips:            add each clip's left-right mirror image to the motion library (demos and
+                             reference-state starts; pose errors still compare against the clips given).
     reset_lift_margin:       after a reset the lowest geom point sits at least this high above the floor (m).
     enable_sensors:          keep the MJCF's sensors on (the env reads none; off saves ~8% physics time).
     """
@@ -63,6 +65,7 @@ class EnvConfig:
     pd_kd_scale: float = 1.0
     amp_num_frames: int = 2
     amp_excluded_joints: tuple[str, ...] = ()
+    mirror_clips: bool = False
     reset_lift_margin: float = 0.002
     enable_sensors: bool = False
 
@@ -119,7 +122,7 @@ class EnvConfig:
             value = getattr(self, name)
             if not _is_real(value) or not math.isfinite(value):
                 _bad(name, value, "a finite number")
-        for name in ("fall_on_contact", "enable_sensors"):
+        for name in ("fall_on_contact", "enable_sensors", "mirror_clips"):
             if not isinstance(getattr(self, name), bool):
                 _bad(name, getattr(self, name), "a bool")
         if self.control_hz < 1:

@@ -21,6 +21,7 @@ import numpy as np
 from .amp_obs import AmpObservation
 from .clip import MotionClip, load_clip
 from .errors import MotionError
+from .mirror import mirrored_clip
 from .model import load_model
 
 
@@ -30,7 +31,7 @@ class MotionLibrary:
     def __init__(self, clips: Sequence[MotionClip | str], model: mujoco.MjModel | None = None,
                  amp_num_frames: int = 2, amp_dt: float = 1.0 / 30.0,
                  weights: Sequence[float] | None = None, *, grid_substeps: int = 8,
-                 amp_excluded_joints: Sequence[str] = ()):
+                 amp_excluded_joints: Sequence[str] = (), mirror: bool = False):
         if len(clips) == 0:
             raise MotionError("MotionLibrary: needs at least one clip")
         if not (amp_dt > 0 and math.isfinite(amp_dt)):
@@ -38,8 +39,14 @@ class MotionLibrary:
         if int(grid_substeps) < 1:
             raise MotionError(f"MotionLibrary: grid_substeps must be >= 1, got {grid_substeps}")
         self.model = load_model() if model is None else model
-        self.clips: tuple[MotionClip, ...] = tuple(
+        #: The clips as given; with ``mirror`` each is followed in ``clips`` by its mirror image, at
+        #: the same weight. Pose errors compare against ``source_clips``.
+        self.source_clips: tuple[MotionClip, ...] = tuple(
             c if isinstance(c, MotionClip) else load_clip(c, self.model) for c in clips)
+        self.clips: tuple[MotionClip, ...] = tuple(
+            x for c in self.source_clips for x in ((c, mirrored_clip(c, self.model)) if mirror else (c,)))
+        if mirror and weights is not None:
+            weights = np.repeat(np.asarray(weights, dtype=np.float64).reshape(-1), 2)
         for c in self.clips:
             if c.qpos.shape[1] != self.model.nq:
                 raise MotionError(f"MotionLibrary: clip {c.name} has nq {c.qpos.shape[1]}, model {self.model.nq}")

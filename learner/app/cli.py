@@ -51,6 +51,8 @@ def _train_config(args: argparse.Namespace):
     run_dir = Path(args.out)
     if args.resume:
         given = [f"--{name.replace('_', '-')}" for name in _RUN_SHAPING_FLAGS if getattr(args, name) is not None]
+        if args.set:
+            given.append("--set")
         if given or args.preset != "default":
             raise ConfigError(f"--resume continues {run_dir} with its saved config.json; drop "
                               f"{', '.join(given + (['--preset'] if args.preset != 'default' else []))} "
@@ -71,7 +73,7 @@ def _train_config(args: argparse.Namespace):
     config = preset_config(args.preset, **overrides)
     if args.style_form:
         config.amp.form = args.style_form
-    return config.validate()
+    return config.with_settings(args.set or ()).validate()
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -251,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve Prometheus metrics on this port (balancer on port + 1)")
     p.add_argument("--overlap", action="store_true", default=None,
                    help="actors sample the next batch while the learner updates (policy lag 1)")
+    p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                   help="change one config field (JSON value), e.g. --set env.mirror_clips=true; repeatable; "
+                        "saved in config.json")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.set_defaults(func=_cmd_train)
 

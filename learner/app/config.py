@@ -6,7 +6,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from actors.env_config import EnvConfig
 from balancer import BalancerConfig
@@ -149,6 +149,26 @@ class TrainConfig:
             raise
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"config: {exc}") from exc
+
+    def with_settings(self, settings: Sequence[str]) -> "TrainConfig":
+        """A copy with ``SECTION.FIELD=VALUE`` settings applied (VALUE is JSON, else taken as a string),
+        e.g. ``env.mirror_clips=true`` or ``amp.gp_weight=20``; validated like a loaded config.json."""
+        data = self.to_dict()
+        for setting in settings:
+            key, sep, text = setting.partition("=")
+            section, dot, name = key.strip().partition(".")
+            if not sep or not dot or not name:
+                raise ConfigError(f"--set {setting!r}: expected SECTION.FIELD=VALUE, e.g. amp.gp_weight=20")
+            if section not in data or not isinstance(data[section], dict):
+                raise ConfigError(f"--set {setting!r}: no config section {section!r} "
+                                  f"(sections: {', '.join(k for k, v in data.items() if isinstance(v, dict))})")
+            if name not in data[section]:
+                raise ConfigError(f"--set {setting!r}: config.{section} has no field {name!r}")
+            try:
+                data[section][name] = json.loads(text)
+            except json.JSONDecodeError:
+                data[section][name] = text
+        return TrainConfig.from_dict(data)
 
     def save(self, path: Path) -> None:
         write_atomic(path, json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")

@@ -150,7 +150,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
                          f"fit the env (obs {env.observation_size}, action {env.action_size})")
     if discriminator is not None and discriminator.amp_obs_size != env.amp_obs_size:
         raise ValueError(f"discriminator input {discriminator.amp_obs_size} != env amp_obs_size {env.amp_obs_size}")
-    metric = pose_metric if pose_metric is not None else PoseErrorMetric(env.library.clips, env.model)
+    metric = pose_metric if pose_metric is not None else PoseErrorMetric(env.library.source_clips, env.model)
     generator = None if deterministic else torch.Generator().manual_seed(int(seed))
     was_training = actor_critic.training
     actor_critic.eval()

@@ -1,0 +1,53 @@
+"""`--set SECTION.FIELD=VALUE`: one config field changed, validated like config.json, saved with the run."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from learner.app.config import ConfigError, TrainConfig, preset_config
+
+BIN = Path(sys.executable).parent
+
+
+def test_settings_change_the_named_fields_and_nothing_else():
+    base = preset_config("default")
+    changed = base.with_settings(["env.mirror_clips=true", "amp.gp_weight=20", "ppo.target_kl=null"])
+    assert changed.env.mirror_clips is True and changed.amp.gp_weight == 20.0 and changed.ppo.target_kl is None
+    restored = changed.to_dict()
+    restored["env"]["mirror_clips"], restored["amp"]["gp_weight"] = False, base.amp.gp_weight
+    restored["ppo"]["target_kl"] = base.ppo.target_kl
+    assert restored == base.to_dict()
+    assert TrainConfig.from_dict(changed.to_dict()).to_dict() == changed.to_dict()
+
+
+@pytest.mark.parametrize("setting, words", [
+    ("env.mirror_clips=3", "mirror_clips"),
+    ("amp.gp_weight=-1", "gp_weight"),
+    ("nosuch.field=1", "no config section 'nosuch'"),
+    ("env.no_such_field=1", "has no field 'no_such_field'"),
+    ("gp_weight=1", "SECTION.FIELD=VALUE"),
+    ("amp.gp_weight", "SECTION.FIELD=VALUE"),
+])
+def test_bad_settings_are_refused_naming_the_problem(setting, words):
+    with pytest.raises(ConfigError, match=words):
+        preset_config("default").with_settings([setting])
+
+
+def test_train_saves_settings_in_config_json_and_refuses_bad_ones(tmp_path):
+    out = tmp_path / "bad"
+    proc = subprocess.run([str(BIN / "phased-amp"), "train", "--set", "amp.gp_weight=-1", "--out", str(out)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "gp_weight" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+    out = tmp_path / "run"
+    proc = subprocess.run([str(BIN / "phased-amp"), "train", "--iterations", "1", "--envs-per-actor", "2",
+                           "--horizon", "8", "--set", "env.mirror_clips=true", "--set", "ppo.minibatch_size=16",
+                           "--out", str(out)], capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["env"]["mirror_clips"] is True and saved["ppo"]["minibatch_size"] == 16
+    proc = subprocess.run([str(BIN / "phased-amp"), "train", "--resume", "--set", "amp.gp_weight=5",
+                           "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--set" in proc.stderr
