@@ -1,33 +1,140 @@
 """The learner's training metrics: one JSON line per step in ``metrics.jsonl`` and, on request, a Prometheus
-endpoint on 127.0.0.1."""
+endpoint on 127.0.0.1 with the learner's figures and each rollout actor's (label ``actor``)."""
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable, NamedTuple
 
-from prometheus_client import CollectorRegistry, Gauge, start_http_server
+from prometheus_client import CollectorRegistry, Counter, Gauge, start_http_server
 
 from balancer.core import PHASES
 
-# Metrics exported to Prometheus as phased_amp_learner_<name>.
-EXPORTED = ("step", "env_steps", "w_task", "w_style", "weights_version", "ma_task", "ma_style",
-            "task_reward_mean", "style_reward_mean", "disc_loss", "disc_agent_acc", "disc_demo_acc",
-            "policy_loss", "value_loss", "episode_length_mean", "fall_rate", "env_steps_per_s", "policy_lag",
-            "progress", "approx_kl", "clip_fraction", "explained_variance", "action_std", "policy_entropy",
-            "action_mean_abs", "disc_agent_logit", "disc_demo_logit", "grad_penalty", "style_reward_zero_share",
-            "sample_seconds", "learner_seconds")
+LEARNER_PREFIX = "phased_amp_learner"
+ACTOR_PREFIX = "phased_amp_actor"
+
+
+class Exported(NamedTuple):
+    """One ``metrics.jsonl`` key and the Prometheus metric it is exported as (``{prefix}_{name}``)."""
+
+    key: str
+    name: str
+    help: str
+
+
+#: Record keys exported as gauges (the value of the latest step).
+GAUGES = (
+    Exported("step", "step", "Learner step of the latest update (0-based)"),
+    Exported("w_task", "w_task", "Task reward weight the step was trained with"),
+    Exported("w_style", "w_style", "Style reward weight the step was trained with"),
+    Exported("weights_version", "weights_version", "Version of the balancer weights the step used"),
+    Exported("ma_task", "ma_task", "Balancer's moving average of |r_task| after the step's reports"),
+    Exported("ma_style", "ma_style", "Balancer's moving average of |r_style| after the step's reports"),
+    Exported("progress", "progress_ratio", "Share of the configured iterations done (0..1)"),
+    Exported("task_reward_mean", "task_reward_mean", "Mean task reward of the step's batch"),
+    Exported("style_reward_mean", "style_reward_mean", "Mean style reward of the step's batch"),
+    Exported("total_reward_mean", "total_reward_mean", "Mean weighted total reward of the step's batch"),
+    Exported("episode_length_mean", "episode_length_mean", "Mean length (control steps) of the episodes that ended"),
+    Exported("fall_rate", "fall_ratio", "Share of the episodes that ended by a fall"),
+    Exported("env_steps_per_s", "env_steps_per_second", "Env steps per second of the step (sampling and update)"),
+    Exported("iteration_seconds", "iteration_seconds", "Wall time of the learner step"),
+    Exported("sample_seconds", "sample_seconds", "Slowest actor's sampling time in the step"),
+    Exported("learner_seconds", "learner_seconds", "Time of the learner update"),
+    Exported("policy_lag", "policy_lag", "Policy versions between the batch's policy and the updated one"),
+    Exported("policy_loss", "policy_loss", "PPO surrogate loss"),
+    Exported("value_loss", "value_loss", "Value function loss"),
+    Exported("approx_kl", "approx_kl", "Approximate KL divergence of the PPO update"),
+    Exported("clip_fraction", "clip_fraction", "Share of samples whose ratio was clipped"),
+    Exported("ppo_epochs_run", "ppo_epochs_run", "PPO epochs run before early stopping"),
+    Exported("explained_variance", "explained_variance", "Explained variance of the value function"),
+    Exported("action_std", "action_std", "Policy action standard deviation"),
+    Exported("policy_entropy", "policy_entropy", "Policy entropy"),
+    Exported("action_mean_abs", "action_mean_abs", "Mean |action mean| of the policy"),
+    Exported("disc_loss", "disc_loss", "Discriminator loss"),
+    Exported("disc_agent_acc", "disc_agent_accuracy", "Discriminator accuracy on agent samples"),
+    Exported("disc_demo_acc", "disc_demo_accuracy", "Discriminator accuracy on demonstration samples"),
+    Exported("disc_agent_logit", "disc_agent_logit", "Mean discriminator logit on agent samples"),
+    Exported("disc_demo_logit", "disc_demo_logit", "Mean discriminator logit on demonstration samples"),
+    Exported("grad_penalty", "grad_penalty", "Discriminator gradient penalty"),
+    Exported("style_reward_zero_share", "style_reward_zero_ratio", "Share of transitions with zero style reward"),
+)
+#: Record keys holding a run total (they survive a resume), exported as counters.
+RUN_TOTALS = (
+    Exported("env_steps", "env_steps", "Env steps trained on"),
+    Exported("balancer_restarts", "balancer_restarts", "Restarts of the balancer service"),
+    Exported("actor_restarts", "actor_restarts", "Restarts of rollout actors"),
+)
+#: Record keys holding a count of the step, exported as counters.
+STEP_COUNTS = (
+    Exported("episodes", "episodes", "Episodes that ended"),
+)
+
+
+class ActorMetrics:
+    """Each rollout actor's figures, from the batches it returns, on the learner's registry."""
+
+    def __init__(self, registry: CollectorRegistry):
+        def gauge(name: str, doc: str) -> Gauge:
+            return Gauge(f"{ACTOR_PREFIX}_{name}", doc, ["actor"], registry=registry)
+
+        def counter(name: str, doc: str) -> Counter:
+            return Counter(f"{ACTOR_PREFIX}_{name}", doc, ["actor"], registry=registry)
+
+        self.env_steps = counter("env_steps", "Env steps the actor sampled")
+        self.episodes = counter("episodes", "Episodes that ended in the actor's envs")
+        self.episode_steps = counter("episode_steps", "Control steps of the episodes that ended")
+        self.falls = counter("falls", "Episodes that ended by a fall")
+        self.restarts = counter("restarts", "Times the actor was recreated")
+        self.rate = gauge("env_steps_per_second", "Env steps per second of the actor's last batch")
+        self.sample_seconds = gauge("sample_seconds", "Sampling time of the actor's last batch")
+        self.episode_length = gauge("episode_length_mean",
+                                    "Mean length (control steps) of the episodes that ended in the last batch")
+        self._known: set[str] = set()
+
+    def _introduce(self, actor: str) -> None:
+        """Export every counter of a new actor from 0, so that rates and increases see its first batch."""
+        if actor not in self._known:
+            for counter in (self.env_steps, self.episodes, self.episode_steps, self.falls, self.restarts):
+                counter.labels(actor=actor)
+            self._known.add(actor)
+
+    def observe(self, batch: dict[str, Any]) -> None:
+        """One decoded trajectory batch (``actor_id``, ``task_rewards``, ``episodes``, ``sample_seconds``)."""
+        actor = str(batch["actor_id"])
+        self._introduce(actor)
+        steps = int(batch["task_rewards"].size)
+        seconds = float(batch["sample_seconds"])
+        episodes = batch["episodes"]
+        self.env_steps.labels(actor=actor).inc(steps)
+        self.episodes.labels(actor=actor).inc(episodes["episodes"])
+        self.episode_steps.labels(actor=actor).inc(episodes["length_sum"])
+        self.falls.labels(actor=actor).inc(episodes["falls"])
+        self.sample_seconds.labels(actor=actor).set(seconds)
+        if seconds > 0:
+            self.rate.labels(actor=actor).set(steps / seconds)
+        if episodes["episodes"] > 0:
+            self.episode_length.labels(actor=actor).set(episodes["length_sum"] / episodes["episodes"])
+
+    def restarted(self, actor: str) -> None:
+        self._introduce(actor)
+        self.restarts.labels(actor=actor).inc()
 
 
 class RunMetrics:
     def __init__(self, path: Path, metrics_host: str = "127.0.0.1", metrics_port: int | None = None):
         self.path = Path(path)
         self.registry = CollectorRegistry()
-        self._gauges = {name: Gauge(f"phased_amp_learner_{name}", f"learner metric {name}",
-                                    registry=self.registry) for name in EXPORTED}
-        self._phase = Gauge("phased_amp_learner_phase", "1 for the balancer phase of the current step",
+        self._gauges = {m.key: Gauge(f"{LEARNER_PREFIX}_{m.name}", m.help, registry=self.registry)
+                        for m in GAUGES}
+        self._run_totals = {m.key: Counter(f"{LEARNER_PREFIX}_{m.name}", m.help, registry=self.registry)
+                            for m in RUN_TOTALS}
+        self._last_totals = {m.key: 0.0 for m in RUN_TOTALS}
+        self._step_counts = {m.key: Counter(f"{LEARNER_PREFIX}_{m.name}", m.help, registry=self.registry)
+                             for m in STEP_COUNTS}
+        self._phase = Gauge(f"{LEARNER_PREFIX}_phase", "1 for the balancer phase of the current step",
                             ["phase"], registry=self.registry)
+        self.actors = ActorMetrics(self.registry)
         self.address = ""
         self._server = None
         if metrics_port is not None:
@@ -36,17 +143,33 @@ class RunMetrics:
             self.address = f"{metrics_host}:{server.server_port}"
         self._file = open(self.path, "a", buffering=1)  # only once the port is ours: a failure writes nothing
 
-    def log(self, record: dict[str, Any]) -> None:
+    def log(self, record: dict[str, Any], batches: Iterable[dict[str, Any]] = ()) -> None:
+        """Write one step's record; export it and the step's decoded trajectory batches (per actor)."""
         clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
         self._file.write(json.dumps(clean, sort_keys=True) + "\n")
-        for name, gauge in self._gauges.items():
-            value = record.get(name)
-            if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        for key, gauge in self._gauges.items():
+            value = _number(record.get(key))
+            if value is not None:
                 gauge.set(value)
+        for key, counter in self._run_totals.items():
+            value = _number(record.get(key))
+            if value is not None and value > self._last_totals[key]:
+                counter.inc(value - self._last_totals[key])  # a resumed run's first step adds the saved total
+                self._last_totals[key] = value
+        for key, counter in self._step_counts.items():
+            value = _number(record.get(key))
+            if value is not None and value > 0:
+                counter.inc(value)
         phase = record.get("phase")
         if isinstance(phase, str):
             for p in PHASES:
                 self._phase.labels(phase=p).set(1.0 if p == phase else 0.0)
+        for batch in batches:
+            self.actors.observe(batch)
+
+    def actor_restarted(self, actor_id: str) -> None:
+        """Count one recreation of the rollout actor ``actor_id`` (``phased_amp_actor_restarts_total``)."""
+        self.actors.restarted(actor_id)
 
     def close(self) -> None:
         self._file.close()
@@ -54,6 +177,12 @@ class RunMetrics:
             self._server.shutdown()
             self._server.server_close()
             self._server = None
+
+
+def _number(value: Any) -> float | None:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    return None
 
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:

@@ -148,7 +148,7 @@ class Trainer:
                           "sample_seconds": max(b["sample_seconds"] for b in batches),
                           "learner_seconds": learner_seconds,
                           **_episode_stats(batches), **stats}
-                self.metrics.log(record)
+                self.metrics.log(record, batches)
                 last = record
                 self.step += 1
                 if not self.quiet and (self.step % cfg.run.status_every == 0 or self.step == until):
