@@ -1,11 +1,16 @@
-# Prometheus scrape configuration for a phased-amp run.
+# Prometheus for a phased-amp run, on the machine (or Ray head) that runs `phased-amp train`:
+#   phased-amp train ... --metrics-port 9400
 #   prometheus --config.file=deploy/prometheus.yml
-# The learner serves its training metrics on --metrics-port (default 9400) and the balancer service
-# serves its own on --metrics-port + 1 (written to <run>/endpoints.json). On a cluster, replace
-# 127.0.0.1 with the head node (learner) and the node that runs the balancer actor.
+# The learner serves its metrics and each rollout actor's (label `actor`) on --metrics-port, the balancer
+# service on --metrics-port + 1 (both on 127.0.0.1; the addresses are in <run>/endpoints.json). Ray's own
+# metrics come from the service-discovery file the Ray head writes (a head started with its dashboard,
+# as `ray up` and KubeRay do). Alerts: deploy/alerts.yml; dashboard: deploy/grafana-dashboard.json.
 global:
   scrape_interval: 5s
   evaluation_interval: 5s
+
+rule_files:
+  - alerts.yml
 
 scrape_configs:
   - job_name: phased-amp-learner
@@ -14,7 +19,7 @@ scrape_configs:
   - job_name: phased-amp-balancer
     static_configs:
       - targets: ["127.0.0.1:9401"]
-  # Ray's own metrics (needs ray[default]; `ray start --metrics-export-port=8080`).
+  # Every Ray node's metrics agent (and the autoscaler's and dashboard's metrics), kept up to date by Ray.
   - job_name: ray
-    static_configs:
-      - targets: ["127.0.0.1:8080"]
+    file_sd_configs:
+      - files: ["/tmp/ray/prom_metrics_service_discovery.json"]
