@@ -38,7 +38,8 @@ def prometheus_server(tmp_path):
     """Start a real Prometheus (Debian's `prometheus` binary) on loopback scraping the given targets.
 
     Usage: ``url = prometheus_server(["127.0.0.1:9100"])``; then query ``url + "/api/v1/query"``.
-    The server scrapes every second and is stopped at the end of the test.
+    The server scrapes (and evaluates the given ``rule_files``) every second and is stopped at the end of
+    the test.
     """
     import shutil
     import subprocess
@@ -50,11 +51,12 @@ def prometheus_server(tmp_path):
         pytest.fail("the `prometheus` binary is missing: `make test` installs it (apt-get install prometheus)")
     procs = []
 
-    def start(targets: list[str]) -> str:
+    def start(targets: list[str], rule_files: tuple = ()) -> str:
         port = _free_port()
         config = tmp_path / f"prometheus-{port}.yml"
+        rules = f"rule_files: [{', '.join(repr(str(f)) for f in rule_files)}]\n" if rule_files else ""
         config.write_text(
-            "global:\n  scrape_interval: 1s\n  evaluation_interval: 1s\n"
+            "global:\n  scrape_interval: 1s\n  evaluation_interval: 1s\n" + rules +
             "scrape_configs:\n  - job_name: phased-amp\n    static_configs:\n"
             f"      - targets: [{', '.join(repr(t) for t in targets)}]\n")
         log = open(tmp_path / f"prometheus-{port}.log", "wb")
