@@ -1,6 +1,10 @@
-# Ray cluster for phased-amp:  ray up deploy/cluster.yaml
-# Then, on the head:  phased-amp train --address auto --actors 16 --motion walk --schedule phased
+# Ray cluster for phased-amp on a cloud:  ray up deploy/cluster.yaml
+# Then:  ray dashboard deploy/cluster.yaml   (forwards the head's dashboard to 127.0.0.1:8265), and
+#   ray job submit --address http://127.0.0.1:8265 -- phased-amp train --address auto --actors 16 \
+#     --motion walk --schedule phased --metrics-port 9400 --out /home/ubuntu/runs/walk
+# Finally:  ray down deploy/cluster.yaml
 # Fill in your provider; the rest is the same on any cloud. CPU-only workers are enough for the actors.
+# Machines you already have: deploy/cluster-local.yaml; Kubernetes: deploy/rayjob.yaml.
 cluster_name: phased-amp
 max_workers: 4
 upscaling_speed: 1.0
@@ -32,7 +36,7 @@ file_mounts:
 
 setup_commands:
   - python3 -m venv ~/venv && ~/venv/bin/pip install -c ~/phased-amp/constraints.txt -e ~/phased-amp
-  - echo 'source ~/venv/bin/activate' >> ~/.bashrc
+  - grep -q 'source ~/venv/bin/activate' ~/.bashrc || echo 'source ~/venv/bin/activate' >> ~/.bashrc
 
 head_start_ray_commands:
   - ray stop
