@@ -20,6 +20,11 @@ scrape_configs:
     static_configs:
       - targets: ["127.0.0.1:9401"]
   # Every Ray node's metrics agent (and the autoscaler's and dashboard's metrics), kept up to date by Ray.
+  # Ray's token authentication covers these endpoints: the token file is the one the cluster was started
+  # with (RAY_AUTH_TOKEN_PATH, else ~/.ray/auth_token of the user that ran `ray start`; ubuntu on `ray up`).
   - job_name: ray
     file_sd_configs:
       - files: ["/tmp/ray/prom_metrics_service_discovery.json"]
+    authorization:
+      type: Bearer
+      credentials_file: /home/ubuntu/.ray/auth_token

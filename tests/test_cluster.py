@@ -86,3 +86,77 @@ def test_on_prem_file_uses_the_local_provider_with_its_machines():
     assert provider["type"] == "local" and provider["head_ip"] and provider["worker_ips"]
     (node_type,) = prepared["available_node_types"].values()
     assert node_type["min_workers"] == node_type["max_workers"] == len(provider["worker_ips"])
+
+
+def test_prometheus_config_scrapes_rays_metrics_through_the_heads_service_discovery_file(tmp_path, free_port):
+    """A Ray head with its dashboard (as `ray up` starts it) writes the service-discovery file that
+    deploy/prometheus.yml's `ray` job reads, listing this node's metrics agent; a real Prometheus with
+    that job then scrapes Ray's metrics."""
+    import secrets
+    import shutil
+    import tempfile
+    import urllib.request
+
+    from conftest import prometheus_query
+
+    temp_dir = Path(tempfile.mkdtemp(prefix="ray-sd-", dir="/tmp"))  # short: Ray's socket paths must fit
+    port, dashboard, agent, client, metrics = (free_port() for _ in range(5))
+    token = secrets.token_hex(32)  # this cluster's own token for Ray's token authentication
+    (tmp_path / "auth_token").write_text(token + "\n")
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": token}
+    head = subprocess.Popen(
+        [str(BIN / "ray"), "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=1",
+         "--include-dashboard=true", "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}",
+         f"--dashboard-agent-listen-port={agent}", f"--ray-client-server-port={client}",
+         f"--metrics-export-port={metrics}", f"--temp-dir={temp_dir}", "--disable-usage-stats", "--block"],
+        stdout=open(tmp_path / "head.log", "wb"), stderr=subprocess.STDOUT, env=env)
+    prometheus = None
+    try:
+        discovery = temp_dir / "prom_metrics_service_discovery.json"  # where deploy/prometheus.yml looks, under /tmp/ray
+        deadline = time.monotonic() + 90
+        while not (discovery.exists() and f":{metrics}" in discovery.read_text()):
+            assert time.monotonic() < deadline and head.poll() is None, (tmp_path / "head.log").read_text()[-3000:]
+            time.sleep(0.5)
+        # Ray lists the node's own address; its metrics agent listens on every interface, and this test
+        # stays on loopback: the same targets, on 127.0.0.1.
+        groups = json.loads(discovery.read_text())
+        for group in groups:
+            group["targets"] = ["127.0.0.1:" + t.rsplit(":", 1)[1] for t in group["targets"]]
+        loopback = tmp_path / "discovery.json"
+        loopback.write_text(json.dumps(groups))
+
+        config = yaml.safe_load((DEPLOY / "prometheus.yml").read_text())
+        config["global"] = {"scrape_interval": "1s", "evaluation_interval": "1s"}
+        config["rule_files"] = [str(DEPLOY / f) for f in config["rule_files"]]
+        (ray_job,) = [job for job in config["scrape_configs"] if job["job_name"] == "ray"]
+        assert ray_job["file_sd_configs"][0]["files"] == ["/tmp/ray/prom_metrics_service_discovery.json"]
+        ray_job["file_sd_configs"][0]["files"] = [str(loopback)]
+        ray_job["authorization"]["credentials_file"] = str(tmp_path / "auth_token")
+        (tmp_path / "prometheus.yml").write_text(yaml.safe_dump(config))
+        web = free_port()
+        prometheus = subprocess.Popen(
+            [shutil.which("prometheus"), f"--config.file={tmp_path / 'prometheus.yml'}",
+             f"--web.listen-address=127.0.0.1:{web}", f"--storage.tsdb.path={tmp_path / 'tsdb'}"],
+            stdout=open(tmp_path / "prometheus.log", "wb"), stderr=subprocess.STDOUT)
+        url = f"http://127.0.0.1:{web}"
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                with urllib.request.urlopen(url + "/-/ready", timeout=1) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                assert time.monotonic() < deadline, (tmp_path / "prometheus.log").read_text()[-3000:]
+                time.sleep(0.3)
+        up = prometheus_query(url, f'up{{job="ray", instance="127.0.0.1:{metrics}"}} == 1', timeout=60)
+        if not up:
+            with urllib.request.urlopen(url + "/api/v1/targets", timeout=5) as r:
+                pytest.fail(f"Ray's metrics agent was not scraped: {r.read().decode()[:3000]}")
+        assert prometheus_query(url, 'count({job="ray", __name__=~"ray_.+"}) > 0', timeout=30)
+    finally:
+        if prometheus is not None:
+            prometheus.terminate()
+            prometheus.wait(timeout=30)
+        head.terminate()
+        head.wait(timeout=60)
+        shutil.rmtree(temp_dir, ignore_errors=True)
