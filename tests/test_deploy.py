@@ -6,9 +6,9 @@ import re
 import shlex
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
+import pytest
 import yaml
 
 from actors.ray_setup import ray_system_config
@@ -103,6 +103,7 @@ def test_no_deploy_file_copies_the_ray_system_config():
 
 
 def test_dockerfile_installs_the_projects_pinned_versions():
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     text = (ROOT / "deploy" / "Dockerfile").read_text()
     lines = re.sub(r"\\\n", " ", text).splitlines()  # continuation lines joined
     base = next(line.split()[1] for line in lines if line.startswith("FROM "))
