@@ -12,7 +12,7 @@ from dataclasses import asdict
 import numpy as np
 
 from .records import RewardReport, Weights
-from .wire import Array, ArrayMap, Codec, MessageSchema, Scalar, StrFloatMap
+from .wire import Array, ArrayMap, Codec, DecodeLimits, MessageSchema, Scalar, StrFloatMap
 
 REWARD_REPORT_SCHEMA = MessageSchema("reward_report", {
     "actor_id": str,
@@ -81,8 +81,8 @@ def encode_report(report: RewardReport, codec: Codec | None = None) -> bytes:
     return _pick(codec).encode("reward_report", asdict(report))
 
 
-def decode_report(data: bytes, codec: Codec | None = None) -> RewardReport:
-    return RewardReport(**_pick(codec).decode(data, expect="reward_report"))
+def decode_report(data: bytes, codec: Codec | None = None, limits: DecodeLimits | None = None) -> RewardReport:
+    return RewardReport(**_pick(codec).decode(data, expect="reward_report", limits=limits))
 
 
 def encode_weights(weights: Weights, codec: Codec | None = None) -> bytes:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -20,6 +21,74 @@ _INT_MIN, _INT_MAX = -(2**63), 2**64 - 1  # what msgpack can carry
 
 class WireError(ValueError):
     """A message that cannot be encoded or decoded. The text names the kind and field."""
+
+
+class WireLimitError(WireError):
+    """A message refused for its size: ``limit`` names the :class:`DecodeLimits` field it broke
+    (``"max_bytes"``, ``"max_str_len"``, ...), ``bound`` is that limit and ``size`` what the message had."""
+
+    def __init__(self, text: str, limit: str, bound: int, size: int) -> None:
+        super().__init__(text)
+        self.limit, self.bound, self.size = limit, bound, size
+
+
+_MSGPACK_LIMIT = re.compile(r"^(\d+) exceeds (max_(?:str|bin|array|map)_len)\((\d+)\)$")
+
+
+@dataclass(frozen=True)
+class DecodeLimits:
+    """Bounds on one message, checked while decoding: ``max_bytes`` before it is unpacked at all, the
+    others (msgpack's own ``max_*_len``: bytes of one str or bin, items of one array or map) as each
+    header is read, before the object is built. None: no bound beyond the message's own length."""
+
+    max_bytes: int | None = None
+    max_str_len: int | None = None
+    max_bin_len: int | None = None
+    max_array_len: int | None = None
+    max_map_len: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("max_bytes", "max_str_len", "max_bin_len", "max_array_len", "max_map_len"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+                raise WireError(f"DecodeLimits.{name} must be None or an int >= 0, got {value!r}")
+
+        options = {name: value for name in ("max_str_len", "max_bin_len", "max_array_len", "max_map_len")
+                   if (value := getattr(self, name)) is not None}
+        object.__setattr__(self, "_unpack_options", options)
+
+    @property
+    def unpack_options(self) -> dict[str, int]:
+        """The msgpack ``unpackb`` keyword arguments of these limits."""
+        return self._unpack_options  # type: ignore[attr-defined]
+
+
+def unpack(data: Any, limits: DecodeLimits | None = None) -> Any:
+    """``msgpack.unpackb`` of one message within ``limits``: WireLimitError if over one of them,
+    WireError if ``data`` is not bytes or not valid msgpack."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"decode needs bytes, got {_tname(data)}")
+    options = {}
+    if limits is not None:
+        size = data.nbytes if isinstance(data, memoryview) else len(data)
+        if limits.max_bytes is not None and size > limits.max_bytes:
+            raise WireLimitError(f"message of {size} bytes is over the limit of {limits.max_bytes} bytes",
+                                 "max_bytes", limits.max_bytes, size)
+        options = limits.unpack_options
+    try:
+        return msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True, **options)
+    except ValueError as exc:
+        over = _MSGPACK_LIMIT.match(str(exc))
+        # msgpack bounds every length by len(data) itself: a truncated message breaks those, not ours
+        if over and options.get(over[2]) == int(over[3]):
+            size, limit, bound = int(over[1]), over[2], int(over[3])
+            what = {"max_str_len": "a str of {} bytes", "max_bin_len": "a bin of {} bytes",
+                    "max_array_len": "an array of {} items", "max_map_len": "a map of {} items"}[limit]
+            raise WireLimitError(f"message holds {what.format(size)}, over the limit of {bound} ({limit})",
+                                 limit, bound, size) from None
+        raise WireError(f"not a valid msgpack message ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # the parser boundary: truncated, garbage, bad utf-8...
+        raise WireError(f"not a valid msgpack message ({type(exc).__name__}: {exc})") from None
 
 
 def _tname(value: Any) -> str:
@@ -338,17 +407,13 @@ class Codec:
         return msgpack.packb({"schema": SCHEMA_VERSION, "kind": kind, "body": body},
                              use_bin_type=True)
 
-    def decode(self, data: bytes, expect: str | None = None) -> dict[str, Any]:
+    def decode(self, data: bytes, expect: str | None = None, limits: DecodeLimits | None = None) -> dict[str, Any]:
         """Unpack and validate one message. If ``expect`` is given, the message must
-        be of that kind. Returns the payload dict (the kind is not included)."""
+        be of that kind. ``limits``: refuse (WireLimitError) a message over them, before it is
+        unpacked or before its oversized part is built. Returns the payload dict (the kind is not included)."""
         if expect is not None:
             self.schema(expect)
-        if not isinstance(data, (bytes, bytearray, memoryview)):
-            raise WireError(f"decode needs bytes, got {_tname(data)}")
-        try:
-            msg = msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True)
-        except Exception as exc:  # the parser boundary: truncated, garbage, bad utf-8...
-            raise WireError(f"not a valid msgpack message ({type(exc).__name__}: {exc})") from None
+        msg = unpack(data, limits)
         if not isinstance(msg, dict) or set(msg) != _ENVELOPE_KEYS:
             got = sorted(map(str, msg)) if isinstance(msg, dict) else _tname(msg)
             raise WireError(f"not a message envelope (want keys schema/kind/body, got {got})")

@@ -1,5 +1,6 @@
 """protocol.wire codec and protocol.messages: round trips and every rejection case."""
 import math
+import tracemalloc
 
 import msgpack
 import numpy as np
@@ -8,8 +9,8 @@ import pytest
 from balancer import RewardBalancer, RewardReport, Weights
 from protocol.messages import (decode_report, decode_weights, encode_report, make_codec,
                                encode_weights)
-from protocol.wire import (SCHEMA_VERSION, Array, ArrayMap, Codec, MessageSchema, Scalar,
-                           StrFloatMap, WireError)
+from protocol.wire import (SCHEMA_VERSION, Array, ArrayMap, Codec, DecodeLimits, MessageSchema, Scalar,
+                           StrFloatMap, WireError, WireLimitError)
 
 ROLLOUT = MessageSchema("rollout", {
     "actor_id": str,
@@ -350,3 +351,75 @@ def test_messages_with_an_extended_codec():
     assert decode_report(encode_report(r, codec), codec) == r
     assert codec.decode(codec.encode("rollout", rollout()))["actor_id"] == "a0"
     assert "rollout" not in make_codec()
+
+
+# ----------------------------------------------------------------- decode limits
+@pytest.mark.parametrize("limits,limit,size", [
+    (DecodeLimits(max_bytes=100), "max_bytes", None),
+    (DecodeLimits(max_str_len=4), "max_str_len", 6),  # the first str: the envelope key "schema"
+    (DecodeLimits(max_map_len=2), "max_map_len", 3),  # the envelope
+    (DecodeLimits(max_array_len=0), None, None),  # a scalars message holds no array: not over
+])
+def test_decode_limits_refuse_a_message_over_them_naming_the_limit(codec, limits, limit, size):
+    data = codec.encode("scalars", scalars())
+    if limit is None:
+        assert codec.decode(data, limits=limits)["s"] == "héllo"
+        return
+    with pytest.raises(WireLimitError) as err:
+        codec.decode(data, limits=limits)
+    assert err.value.limit == limit
+    assert err.value.size == (len(data) if size is None else size)
+    assert str(err.value.bound) in str(err.value) and "limit" in str(err.value)
+
+
+def test_decode_limits_on_arrays_and_bins(codec):
+    data = codec.encode("rollout", rollout(T=3, N=2))
+    assert codec.decode(data, limits=DecodeLimits(max_bin_len=3 * 2 * 92 * 4, max_array_len=3))["obs"].shape == (3, 2, 92)
+    with pytest.raises(WireLimitError, match=r"a bin of 2208 bytes, over the limit of 2207 \(max_bin_len\)"):
+        codec.decode(data, limits=DecodeLimits(max_bin_len=3 * 2 * 92 * 4 - 1))
+    with pytest.raises(WireLimitError, match="an array of 3 items"):
+        codec.decode(data, limits=DecodeLimits(max_array_len=2))
+
+
+def test_a_truncated_message_under_limits_is_a_decode_error_not_a_limit(codec):
+    data = codec.encode("rollout", rollout())
+    for cut in (1, len(data) // 2, len(data) - 1):
+        with pytest.raises(WireError, match="msgpack") as err:
+            codec.decode(data[:cut], limits=DecodeLimits(max_bytes=len(data), max_bin_len=len(data)))
+        assert not isinstance(err.value, WireLimitError)
+
+
+def test_decode_limits_bite_before_the_oversized_str_is_built(codec):
+    data = codec.encode("scalars", scalars(s="x" * (8 * 2**20)))  # an 8 MB str
+    tracemalloc.start()
+    try:
+        with pytest.raises(WireLimitError, match="max_str_len"):
+            codec.decode(data, limits=DecodeLimits(max_str_len=512))
+        limited_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        assert len(codec.decode(data)["s"]) == 8 * 2**20  # the control: unlimited, it is built
+        unlimited_peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert limited_peak < 64 * 1024
+    assert unlimited_peak > 8 * 2**20
+
+
+def test_decode_limits_validation_and_bytes_like_input(codec):
+    for bad in (-1, 1.5, True):
+        with pytest.raises(WireError, match="max_bytes"):
+            DecodeLimits(max_bytes=bad)
+    data = codec.encode("scalars", scalars())
+    for form in (bytearray(data), memoryview(data)):
+        assert codec.decode(form, limits=DecodeLimits(max_bytes=len(data)))["n"] == -(2**63)
+        with pytest.raises(WireLimitError, match="max_bytes|bytes is over"):
+            codec.decode(form, limits=DecodeLimits(max_bytes=len(data) - 1))
+    with pytest.raises(WireError, match="needs bytes"):
+        codec.decode("text", limits=DecodeLimits(max_bytes=10))
+
+
+def test_decode_report_takes_limits():
+    data = encode_report(RewardReport("a" * 600, 1, 0.1, 0.2, 3, 0))
+    assert decode_report(data, limits=DecodeLimits(max_str_len=600)).actor_id == "a" * 600
+    with pytest.raises(WireLimitError, match="a str of 600 bytes"):
+        decode_report(data, limits=DecodeLimits(max_str_len=599))
