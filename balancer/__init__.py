@@ -2,7 +2,7 @@
 its configuration, and the Ray service with its Prometheus metrics (``service``, imported explicitly)."""
 from protocol.records import RewardReport, Weights
 
-from .config import BalancerConfig, BalancerError
+from .config import BalancerConfig, BalancerError, BalancerLimitError
 from .core import RewardBalancer
 
-__all__ = ["BalancerConfig", "BalancerError", "RewardBalancer", "Weights", "RewardReport"]
+__all__ = ["BalancerConfig", "BalancerError", "BalancerLimitError", "RewardBalancer", "Weights", "RewardReport"]

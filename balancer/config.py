@@ -14,11 +14,25 @@ from protocol.records_io import from_plain_dict, to_plain_dict
 SCHEDULES = ("fixed", "ema", "phased")
 
 _FLOAT_FIELDS = ("alpha", "w_min", "w_max", "warmup_end", "transition_end")
-_INT_FIELDS = ("update_interval", "total_steps")
+#: Bounds on what callers may send: they decide what is accepted, not what the weights are, so they are
+#: left out of the fingerprint (a state saved under other limits loads if it is within these).
+LIMIT_FIELDS = ("max_actor_id_chars", "max_actors", "max_count", "max_seq", "max_seq_jump", "max_message_bytes")
+_INT_FIELDS = ("update_interval", "total_steps", *LIMIT_FIELDS)
+
+#: Every int the balancer takes, keeps or publishes (steps, counts, seqs, totals) stays at or below this
+#: (the next refresh step at most one update_interval above): exact as a float64, so JSON readers and
+#: Prometheus carry it exactly, and far inside msgpack's 64 bits.
+INT_LIMIT = 2**53 - 1
+#: The most bytes a reward_report takes besides its actor_id's UTF-8 (every int at 64 bits, a str32 header).
+REPORT_BYTES_BESIDES_ID = 130
 
 
 class BalancerError(ValueError):
     """Bad input to the balancer: a config, a report, a step or a saved state."""
+
+
+class BalancerLimitError(BalancerError):
+    """Input over one of the balancer's limits (the LIMIT_FIELDS of its config, or INT_LIMIT)."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +51,22 @@ class BalancerConfig:
     total_steps:     length of the run in learner steps (>= 1); progress is
                      step / total_steps.
 
+    Limits on the reports (the service takes them from any caller; a report over one is refused):
+
+    max_actor_id_chars: characters of one actor_id (default 128; ids like "actor-12" are short).
+    max_actors:      distinct actor ids kept (default 4096); a report from a new id beyond them is refused.
+    max_count:       transitions in one report (default 2**24: a batch is envs x horizon, 1024 by default,
+                     and 2**24 transitions would be a trajectory of over 10 GB).
+    max_seq:         highest seq accepted (default 2**53 - 1).
+    max_seq_jump:    how far past the highest seq accepted from its actor (0 for a new one) a report's seq
+                     may be (default 1024). Reports are numbered 1, 2, 3, ...; a gap means lost reports,
+                     which are rare and few, and the bound keeps one bad seq from making the actor's
+                     later reports "duplicates" for more than this many of them.
+    max_message_bytes: bytes of one encoded report (default 4096; one with the longest id takes at most
+                     REPORT_BYTES_BESIDES_ID + 4 * max_actor_id_chars), checked before it is unpacked.
+
+    Every int field is at most INT_LIMIT (2**53 - 1), so states stay exact in JSON and msgpack.
+
     Validation happens at construction and raises :class:`BalancerError`, naming
     the field and the value. Int values for float fields are stored as floats.
     """
@@ -49,6 +79,12 @@ class BalancerConfig:
     transition_end: float = 0.3
     update_interval: int = 100
     total_steps: int = 10_000
+    max_actor_id_chars: int = 128
+    max_actors: int = 4096
+    max_count: int = 2**24
+    max_seq: int = INT_LIMIT
+    max_seq_jump: int = 1024
+    max_message_bytes: int = 4096
 
     def __post_init__(self) -> None:
         self.validate()
@@ -78,6 +114,8 @@ class BalancerConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, numbers.Integral):
                 raise bad(name, "must be an int")
+            if not 1 <= value <= INT_LIMIT:
+                raise bad(name, f"must satisfy 1 <= {name} <= 2**53 - 1")
             object.__setattr__(self, name, int(value))
 
         if not 0.0 < self.alpha < 1.0:
@@ -91,10 +129,10 @@ class BalancerConfig:
         if not self.warmup_end <= self.transition_end <= 1.0:
             raise bad("transition_end",
                       f"must satisfy warmup_end ({self.warmup_end!r}) <= transition_end <= 1")
-        if self.update_interval < 1:
-            raise bad("update_interval", "must be >= 1")
-        if self.total_steps < 1:
-            raise bad("total_steps", "must be >= 1")
+        needed = REPORT_BYTES_BESIDES_ID + 4 * self.max_actor_id_chars
+        if self.max_message_bytes < needed:
+            raise bad("max_message_bytes", f"must be >= {needed}, so that a report with an actor_id of "
+                                           f"max_actor_id_chars ({self.max_actor_id_chars}) characters fits")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of the fields (JSON/msgpack-able)."""
@@ -107,7 +145,8 @@ class BalancerConfig:
         return from_plain_dict(cls, data, "BalancerConfig", BalancerError)
 
     def fingerprint(self) -> str:
-        """Short hash of the fields (saved in state dicts, so that a state is
-        only loaded into a balancer with the same config)."""
-        text = json.dumps(self.to_dict(), sort_keys=True)
+        """Short hash of the fields that decide the weights (saved in state dicts, so that a state is
+        only loaded into a balancer that computes the same weights): all but the LIMIT_FIELDS."""
+        fields = {k: v for k, v in self.to_dict().items() if k not in LIMIT_FIELDS}
+        text = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -9,7 +9,7 @@ from typing import Any
 
 from protocol.records import Weights
 
-from .config import BalancerConfig, BalancerError
+from .config import INT_LIMIT, BalancerConfig, BalancerError, BalancerLimitError
 
 PHASES = ("initial", "transition", "adaptive", "fixed")
 STATE_FORMAT = 1
@@ -33,6 +33,8 @@ _STATE_TYPES: dict[str, type] = {
 
 
 def _real(name: str, value: Any) -> float:
+    if type(value) is float and math.isfinite(value):  # the common case, without the abc checks below
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise BalancerError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     try:
@@ -45,6 +47,8 @@ def _real(name: str, value: Any) -> float:
 
 
 def _integer(name: str, value: Any) -> int:
+    if type(value) is int:
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise BalancerError(f"{name} must be an int, got {type(value).__name__} {value!r}")
     return int(value)
@@ -79,9 +83,10 @@ class RewardBalancer:
       `p < transition_end`; the computed weights after. `phase` is
       `"initial"`, `"transition"` or `"adaptive"` (always `"fixed"` for the
       fixed schedule).
-    - A rejected report (NaN, infinite, negative, count < 1, wrong types incl.
-      bool) raises a clear BalancerError (subclass ValueError) and leaves the
-      state exactly as it was.
+    - A rejected report (NaN, infinite, negative, count < 1 or over
+      `config.max_count`, a `transitions_reported` that would pass 2**53 - 1,
+      wrong types incl. bool) raises a clear BalancerError (subclass ValueError)
+      and leaves the state exactly as it was.
 
     Choices made here:
 
@@ -97,8 +102,8 @@ class RewardBalancer:
       and w_min <= w_max. This follows the paper's spec and is kept on purpose.
     - `count` is only checked and summed (`transitions_reported`); every
       report updates the EMA once, whatever its count.
-    - `step` raises BalancerError for a non-int or negative `s`, or one
-      smaller than the previous call's. The state stays as it was.
+    - `step` raises BalancerError for a non-int, negative or over 2**53 - 1 `s`,
+      or one smaller than the previous call's. The state stays as it was.
     """
 
     def __init__(self, config: BalancerConfig | None = None) -> None:
@@ -166,8 +171,9 @@ class RewardBalancer:
         return wt / (wt + ws), ws / (wt + ws)
 
     # -------------------------------------------------------------- updates
-    def report(self, task: float, style: float, count: int) -> None:
-        """Take one report: mean |r_task| and mean |r_style| over ``count`` transitions."""
+    def check_report(self, task: float, style: float, count: int) -> tuple[float, float, int]:
+        """``(task, style, count)`` as ``report`` would take them; BalancerError if it would refuse them.
+        Changes nothing."""
         t = _real("task", task)
         s = _real("style", style)
         n = _integer("count", count)
@@ -177,6 +183,17 @@ class RewardBalancer:
             raise BalancerError(f"style must be >= 0 (a mean |r|), got {s!r}")
         if n < 1:
             raise BalancerError(f"count must be >= 1, got {n}")
+        if n > self._cfg.max_count:
+            raise BalancerLimitError(f"count {n} is over the limit BalancerConfig.max_count="
+                                     f"{self._cfg.max_count}")
+        if self._transitions + n > INT_LIMIT:
+            raise BalancerLimitError(f"count {n} would take transitions_reported ({self._transitions}) past "
+                                f"2**53 - 1")
+        return t, s, n
+
+    def report(self, task: float, style: float, count: int) -> None:
+        """Take one report: mean |r_task| and mean |r_style| over ``count`` transitions."""
+        t, s, n = self.check_report(task, style, count)
         if self._reports == 0:
             self._ma_task, self._ma_style = t, s
         else:
@@ -191,6 +208,8 @@ class RewardBalancer:
         s = _integer("step", s)
         if s < 0:
             raise BalancerError(f"step must be >= 0, got {s}")
+        if s > INT_LIMIT:
+            raise BalancerLimitError(f"step {s} is over the limit of 2**53 - 1")
         if s < self._last_step:
             raise BalancerError(f"step went backwards: {s} < previous step {self._last_step}")
         self._last_step = s
@@ -261,6 +280,11 @@ class RewardBalancer:
             if not ok:
                 raise BalancerError(f"invalid state: {what}")
 
+        too_big = [k for k, kind in _STATE_TYPES.items() if kind is int and k != "next_refresh"
+                   and v[k] > INT_LIMIT]
+        check(not too_big, f"{', '.join(too_big)} over 2**53 - 1")
+        check(v["next_refresh"] <= INT_LIMIT + self._cfg.update_interval,
+              "next_refresh over 2**53 - 1 + update_interval")
         check(v["format"] == STATE_FORMAT, f"format {v['format']} (expected {STATE_FORMAT})")
         check(v["config_fingerprint"] == self._cfg.fingerprint(),
               f"config_fingerprint {v['config_fingerprint']!r} does not match this balancer's "

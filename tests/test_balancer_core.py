@@ -10,7 +10,7 @@ import sys
 import msgpack
 import pytest
 
-from balancer import BalancerConfig, BalancerError, RewardBalancer, Weights
+from balancer import BalancerConfig, BalancerError, BalancerLimitError, RewardBalancer, Weights
 
 approx = pytest.approx
 
@@ -205,6 +205,8 @@ BAD_REPORTS = [
     dict(task=None, style=0.1, count=1),
     dict(task=0.1, style=[0.1], count=1),
     dict(task=10**400, style=0.1, count=1),
+    dict(task=0.1, style=0.1, count=2**24 + 1),  # over the default max_count
+    dict(task=0.1, style=0.1, count=2**64 - 1),
 ]
 
 
@@ -222,6 +224,43 @@ def test_rejected_report_leaves_state_unchanged(bad, primed):
     assert b.state_dict() == before
 
 
+def test_limits_name_the_field_and_the_limit_and_change_nothing():
+    b = make(max_count=100)
+    b.report(task=0.3, style=0.1, count=100)
+    before = b.state_dict()
+    with pytest.raises(BalancerLimitError, match=r"count 101 is over the limit BalancerConfig.max_count=100"):
+        b.report(task=0.3, style=0.1, count=101)
+    assert b.state_dict() == before
+    b.step(3)
+    before = b.state_dict()
+    with pytest.raises(BalancerLimitError, match=r"step 1180591620717411303424 is over the limit of 2\*\*53 - 1"):
+        b.step(2**70)
+    assert b.state_dict() == before
+    assert b.step(5) == b.published  # the failed call moved nothing: not "step went backwards"
+    assert isinstance(BalancerLimitError("x"), BalancerError)
+
+
+def test_the_transition_total_stays_packable():
+    b = make(max_count=2**53 - 1)
+    b.report(task=0.3, style=0.1, count=2**53 - 2)
+    b.report(task=0.3, style=0.1, count=1)
+    before = b.state_dict()
+    with pytest.raises(BalancerLimitError, match=r"transitions_reported \(9007199254740991\) past 2\*\*53 - 1"):
+        b.report(task=0.3, style=0.1, count=1)
+    assert b.state_dict() == before
+    assert msgpack.unpackb(msgpack.packb(before)) == before
+    json.loads(json.dumps(before))
+
+
+def test_the_limits_are_left_out_of_the_fingerprint():
+    """A state saved before the limits existed (same fingerprint) or under other limits still loads."""
+    assert BalancerConfig().fingerprint() == "89f49bf0a6f962a6"  # the fingerprint without the limit fields
+    state = make(max_actors=10, max_count=5).state_dict()
+    make().load_state_dict(state)
+    with pytest.raises(BalancerError, match="fingerprint"):
+        make(alpha=0.8).load_state_dict(state)
+
+
 def test_report_error_names_the_field():
     with pytest.raises(BalancerError, match="style"):
         make().report(task=0.1, style=math.nan, count=1)
@@ -233,7 +272,8 @@ def test_report_error_names_the_field():
 def test_default_config():
     assert BalancerConfig().to_dict() == dict(
         schedule="phased", alpha=0.9, w_min=0.2, w_max=5.0, warmup_end=0.2,
-        transition_end=0.3, update_interval=100, total_steps=10_000)
+        transition_end=0.3, update_interval=100, total_steps=10_000, max_actor_id_chars=128, max_actors=4096,
+        max_count=2**24, max_seq=2**53 - 1, max_seq_jump=1024, max_message_bytes=4096)
 
 
 @pytest.mark.parametrize("field,value", [
@@ -246,7 +286,10 @@ def test_default_config():
     ("transition_end", 0.1),  # < warmup_end
     ("transition_end", 1.01),
     ("update_interval", 0), ("update_interval", 1.5), ("update_interval", True),
-    ("total_steps", 0), ("total_steps", -10), ("total_steps", "100"),
+    ("total_steps", 0), ("total_steps", -10), ("total_steps", "100"), ("total_steps", 2**53),
+    ("update_interval", 2**70),
+    ("max_actor_id_chars", 0), ("max_actors", 0), ("max_count", 0), ("max_count", 2**53), ("max_seq", 2**64 - 1),
+    ("max_seq_jump", 0), ("max_seq_jump", 1.0), ("max_message_bytes", 100),
 ])
 def test_config_validation_names_field_and_value(field, value):
     with pytest.raises(BalancerError) as err:
@@ -332,6 +375,9 @@ def _state_after_work():
     lambda s: s.update(next_refresh=301),  # not a multiple of update_interval
     lambda s: s.update(published_phase="warmup"),
     lambda s: s.update(reports_accepted=0),  # MAs non-zero without reports
+    lambda s: s.update(transitions_reported=2**64 - 1),  # over 2**53 - 1
+    lambda s: s.update(last_step=2**70),
+    lambda s: s.update(next_refresh=2**60),  # over 2**53 - 1 + update_interval
 ])
 def test_bad_state_rejected_and_state_unchanged(mutate):
     state = _state_after_work()
