@@ -7,14 +7,13 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-import msgpack
 import ray
 
 from protocol.messages import REWARD_REPORT_SCHEMA, decode_report, encode_weights
-from protocol.records import ReportAck
-from protocol.wire import WireError
+from protocol.records import ReportAck, RewardReport
+from protocol.wire import DecodeLimits, WireError, WireLimitError, unpack
 
-from .config import BalancerConfig, BalancerError
+from .config import INT_LIMIT, BalancerConfig, BalancerError, BalancerLimitError
 from .core import RewardBalancer
 from .metrics import REJECT_REASONS, BalancerMetrics
 
@@ -26,6 +25,7 @@ _STATE_KEYS = frozenset({"format", "balancer", "seen", "counters"})
 _COUNTER_KEYS = frozenset({"duplicate", "missing", "rejected"})
 _LOG_FIRST = 10  # log the first N refusals of each reason, then every _LOG_EVERY-th
 _LOG_EVERY = 1000
+_LOG_EXCERPT = 200  # characters of caller-supplied text (an id, an error's text) in one log line
 
 
 def _as_config(config: BalancerConfig | Mapping[str, Any] | None) -> BalancerConfig:
@@ -39,18 +39,49 @@ def _as_config(config: BalancerConfig | Mapping[str, Any] | None) -> BalancerCon
 
 
 def _count(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise BalancerError(f"invalid service state: {name} must be an int >= 0, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= INT_LIMIT:
+        raise BalancerError(f"invalid service state: {name} must be an int in [0, 2**53 - 1], "
+                            f"got {_excerpt(repr(value))}")
     return int(value)
 
 
-def _classify_wire_error(data: Any) -> str:
+def _excerpt(text: str) -> str:
+    """``text`` cut to _LOG_EXCERPT characters, saying how long it was."""
+    if len(text) <= _LOG_EXCERPT:
+        return text
+    return f"{text[:_LOG_EXCERPT]}... ({len(text)} characters)"
+
+
+def _quote(text: str) -> str:
+    """``repr(text)``, of at most its first _LOG_EXCERPT characters (saying how long it was)."""
+    if len(text) <= _LOG_EXCERPT:
+        return repr(text)
+    return f"{text[:_LOG_EXCERPT]!r}... ({len(text)} characters)"
+
+
+def _decode_limits(cfg: BalancerConfig) -> DecodeLimits:
+    """What a reward_report may hold: strs up to the longest actor_id (in UTF-8: 4 bytes a character at
+    most; the field names are shorter than 32) and no long array or map (it has two maps, of 3 and 6)."""
+    longest = max(4 * cfg.max_actor_id_chars, 32)
+    return DecodeLimits(max_bytes=cfg.max_message_bytes, max_str_len=longest, max_bin_len=longest,
+                        max_array_len=16, max_map_len=16)
+
+
+def _limit_text(exc: WireLimitError, cfg: BalancerConfig) -> str:
+    if exc.limit == "max_bytes":
+        return f"{exc} (BalancerConfig.max_message_bytes)"
+    if exc.limit in ("max_str_len", "max_bin_len"):
+        return f"{exc}: an actor_id has at most BalancerConfig.max_actor_id_chars={cfg.max_actor_id_chars} characters"
+    return f"{exc}: a reward_report has no long arrays or maps"
+
+
+def _classify_wire_error(data: Any, limits: DecodeLimits) -> str:
     """Reason of a report that failed to decode (only run on the error path)."""
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        return "decode"
     try:
-        msg = msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True)
-    except Exception:
+        msg = unpack(data, limits)
+    except WireLimitError:
+        return "limit"
+    except WireError:
         return "decode"
     if not isinstance(msg, dict) or set(msg) != {"schema", "kind", "body"}:
         return "decode"
@@ -73,8 +104,18 @@ class BalancerService:
     ``seq`` accepted from each ``actor_id``; a report at or below it is a duplicate (a retry, or a
     resend after a restart) and is ignored. Ray runs the tasks one caller submits to an actor in
     submission order, so an in-order stream is never misread as duplicates. Skipped numbers are
-    counted as ``missing``. An actor that restarts must keep numbering where it stopped or use a new
-    ``actor_id``.
+    counted as ``missing``; a seq more than ``max_seq_jump`` past the highest (0 for a new id) is
+    refused, so one bad seq cannot make an actor's later reports duplicates (for more than
+    ``max_seq_jump`` of them). An actor that restarts must keep numbering where it stopped (its saved
+    ``seq``, or the last one its reports carried) or use a new ``actor_id``; one that starts over at 1
+    under its old id sends duplicates until it passes its old highest seq.
+
+    Limits (the ``LIMIT_FIELDS`` of the config): everything a report carries is checked against them
+    before anything is changed, and a report over one is rejected as "limit" with a line naming the
+    field and the limit. The message size first, before it is unpacked, then msgpack's own length
+    limits while it is, so an oversized id is refused before it is copied. The state is bounded:
+    at most ``max_actors`` ids of at most ``max_actor_id_chars`` characters; its ints stay below
+    2**53. Logged refusals quote at most a few hundred characters of what the caller sent.
 
     Restarts: ``state_dict()`` holds the core state, the highest seq per actor and the counters;
     ``start_balancer(..., state=...)`` starts from one. The actor is created with ``max_restarts=0``
@@ -104,6 +145,7 @@ class BalancerService:
             raise BalancerError(f"max_version_lag must be None or an int >= 0, got {max_version_lag!r}")
         self._max_lag = max_version_lag
         self._core = RewardBalancer(self._config)
+        self._limits = _decode_limits(self._config)
         self._seen: dict[str, int] = {}
         self._duplicate = 0
         self._missing = 0
@@ -139,30 +181,41 @@ class BalancerService:
         return ReportAck(outcome, core.ma_task, core.ma_style, core.reports_accepted)
 
     def _report(self, message: Any) -> str:
+        """Every check comes before the first change (``RewardBalancer.report`` checks the values before
+        it applies them), so a refused report changes nothing but the refusal counters."""
+        cfg = self._config
         try:
-            r = decode_report(message)
+            r = decode_report(message, limits=self._limits)
+        except WireLimitError as exc:
+            return self._reject("limit", _limit_text(exc, cfg), None)
         except WireError as exc:
-            return self._reject(_classify_wire_error(message), exc, None)
-        if not r.actor_id:
-            return self._reject("value", "empty actor_id", r)
-        if r.seq < 0:
-            return self._reject("value", f"seq {r.seq} < 0", r)
-        if r.weights_version < 0:
-            return self._reject("value", f"weights_version {r.weights_version} < 0", r)
+            return self._reject(_classify_wire_error(message, self._limits), exc, None)
+        refused = self._check_fields(r)
+        if refused is not None:
+            return self._reject(*refused, r)
         highest = self._seen.get(r.actor_id)
         if highest is not None and r.seq <= highest:
             self._duplicate += 1
             self.metrics.count_duplicate()
             if logger.isEnabledFor(logging.DEBUG):
-                logger.debug("balancer: duplicate report %s seq %d (highest seen %d)",
+                logger.debug("balancer: duplicate report %r seq %d (highest seen %d)",
                              r.actor_id, r.seq, highest)
             return "duplicate"
+        jump = r.seq - (highest or 0)
+        if jump > cfg.max_seq_jump:
+            return self._reject("limit", f"seq {r.seq} is {jump} past the highest seq {highest or 0} accepted "
+                                         f"from this actor (BalancerConfig.max_seq_jump={cfg.max_seq_jump})", r)
+        if highest is None and len(self._seen) >= cfg.max_actors:
+            return self._reject("limit", f"a new actor_id, and {len(self._seen)} are kept already "
+                                         f"(BalancerConfig.max_actors={cfg.max_actors})", r)
         lag = self._core.published.version - r.weights_version
         if self._max_lag is not None and lag > self._max_lag:
             return self._reject("stale", f"weights_version {r.weights_version} is {lag} versions behind "
                                          f"(max_version_lag {self._max_lag})", r)
         try:
-            self._core.report(r.task, r.style, r.count)
+            self._core.report(r.task, r.style, r.count)  # checks the values before it changes anything
+        except BalancerLimitError as exc:
+            return self._reject("limit", exc, r)
         except BalancerError as exc:
             return self._reject("value", exc, r)
         self._seen[r.actor_id] = r.seq
@@ -175,13 +228,33 @@ class BalancerService:
         self.metrics.update_moving_averages(self._core)
         return "accepted"
 
-    def _reject(self, reason: str, why: Any, report: Any) -> str:
+    def _check_fields(self, r: RewardReport) -> tuple[str, str] | None:
+        """``(reason, why)`` if the report's id, seq or weights_version is refused, else None."""
+        cfg = self._config
+        if not r.actor_id:
+            return "value", "empty actor_id"
+        if len(r.actor_id) > cfg.max_actor_id_chars:
+            return "limit", (f"actor_id of {len(r.actor_id)} characters is over the limit "
+                             f"BalancerConfig.max_actor_id_chars={cfg.max_actor_id_chars}")
+        if r.seq < 0:
+            return "value", f"seq {r.seq} < 0"
+        if r.seq > cfg.max_seq:
+            return "limit", f"seq {r.seq} is over the limit BalancerConfig.max_seq={cfg.max_seq}"
+        if r.weights_version < 0:
+            return "value", f"weights_version {r.weights_version} < 0"
+        if r.weights_version > INT_LIMIT:
+            return "limit", f"weights_version {r.weights_version} is over the limit of 2**53 - 1"
+        return None
+
+    def _reject(self, reason: str, why: Any, report: RewardReport | None) -> str:
         n = self._rejected.get(reason, 0) + 1
         self._rejected[reason] = n
         self.metrics.count_rejected(reason)
         if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
-            who = f" from {report.actor_id!r} seq {report.seq}" if report is not None else ""
-            logger.warning("balancer: rejected report%s (%s, %d so far): %s", who, reason, n, why)
+            who = ""
+            if report is not None:
+                who = f" from {_quote(report.actor_id)} seq {report.seq}"
+            logger.warning("balancer: rejected report%s (%s, %d so far): %s", who, reason, n, _excerpt(str(why)))
         return f"rejected:{reason}"
 
     # -------------------------------------------------------------------- steps
@@ -278,11 +351,21 @@ class BalancerService:
         seen_in = state["seen"]
         if not isinstance(seen_in, Mapping):
             raise BalancerError(f"invalid service state: seen must be a mapping, got {type(seen_in).__name__}")
+        cfg = self._config
+        if len(seen_in) > cfg.max_actors:
+            raise BalancerError(f"invalid service state: {len(seen_in)} actors seen, over the limit "
+                                f"BalancerConfig.max_actors={cfg.max_actors}")
         seen: dict[str, int] = {}
         for actor, seq in seen_in.items():
             if not isinstance(actor, str) or not actor:
                 raise BalancerError(f"invalid service state: actor id {actor!r} is not a non-empty str")
+            if len(actor) > cfg.max_actor_id_chars:
+                raise BalancerError(f"invalid service state: actor id {_quote(actor)} is over the limit "
+                                    f"BalancerConfig.max_actor_id_chars={cfg.max_actor_id_chars}")
             seen[actor] = _count(f"seen[{actor!r}]", seq)
+            if seen[actor] > cfg.max_seq:
+                raise BalancerError(f"invalid service state: seen[{actor!r}] is over the limit "
+                                    f"BalancerConfig.max_seq={cfg.max_seq}")
         counters = state["counters"]
         if not isinstance(counters, Mapping) or set(counters) != _COUNTER_KEYS:
             raise BalancerError(f"invalid service state: counters must be a mapping with keys "

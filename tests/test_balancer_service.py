@@ -159,6 +159,10 @@ MALFORMED = [
     (report("a", 3, 0.1, 0.5, count=0), "value"),
     (report("", 3, 0.1, 0.5), "value"),
     (report("a", -1, 0.1, 0.5), "value"),
+    (report("a" * 129, 3, 0.1, 0.5), "limit"),
+    (raw_report(seq=2**64 - 1), "limit"),
+    (raw_report(seq=3, count=2**64 - 1), "limit"),
+    (b"\x00" * 5000, "limit"),
 ]
 
 
@@ -175,7 +179,7 @@ def test_malformed_reports_are_rejected_by_reason_and_never_applied(balancer):
     for _, reason in MALFORMED:
         expected[reason] += 1
     assert after["counters"] == {**before["counters"], "rejected": expected}
-    assert expected == {"decode": 4, "kind": 1, "schema": 5, "value": 5, "stale": 0, "internal": 0}
+    assert expected == {"decode": 4, "kind": 1, "schema": 5, "value": 5, "limit": 4, "stale": 0, "internal": 0}
     # the actor survived all of it, and seq 3 (used by rejected reports only) is still free
     assert ray.get(handle.report.remote(report("a", 3, 0.8, 0.6))).outcome == "accepted"
     assert ray.get(handle.stats.remote())["ma_task"] == approx(0.6)
