@@ -1,8 +1,11 @@
-"""N humanoid envs stepped together with auto-reset and batched numpy outputs (the rollout actor's env).
+"""N humanoid envs stepped together as a ``gymnasium.vector.VectorEnv`` with same-step auto-reset and
+batched numpy outputs (the rollout actor's env).
 
 A HumanoidBatch underneath: one prepared MjModel, one simulation and np.random.Generator per env (spawned
 from ``seed``). Every step advances all envs; envs whose episode ended (terminated or truncated) are
-reset at once, so the returned ``obs`` row is already the first observation of the next episode.
+reset at once, so the returned ``obs`` row is already the first observation of the next episode:
+Gymnasium's ``AutoresetMode.SAME_STEP`` (``metadata["autoreset_mode"]``), the last observation of the
+ended episode in ``info["final_obs"]`` where ``info["_final_obs"]``.
 
 ``step(actions (N, action_size))`` returns ``(obs, reward, terminated, truncated, info)``:
     obs         (N, observation_size) float32   (post-reset rows for finished envs)
@@ -10,39 +13,61 @@ reset at once, so the returned ``obs`` row is already the first observation of t
     terminated  (N,) bool                       fell (or numerically unstable): do not bootstrap
     truncated   (N,) bool                       time limit: bootstrap from final_obs
     info["amp_obs"]     (N, amp_obs_size) float32  AMP obs of the transition (pre-reset for finished envs)
-    info["final_obs"]   (N, observation_size) float32  last obs of the transition (= obs for running envs)
-    info["done"]        (N,) bool  terminated | truncated
+    info["final_obs"]   (N, observation_size) float32  last obs of the transition (= obs for running envs;
+        one batched array where Gymnasium's own vector envs hold an object array with None rows)
+    info["_final_obs"], info["done"]  (N,) bool  terminated | truncated
     info["target_reached"] (N,) bool, info["fell"] (N,) bool, info["unstable"] (N,) bool (this step)
     info["episode_length"], info["episode_return"], info["episode_targets_reached"] (N,): the finished
-        episode's length (control steps), summed r_task and targets reached; 0 where not done.
+        episode's length (control steps), summed r_task and targets reached; 0 where not done (the
+        ``_episode_*`` masks: done).
+Every info entry describes the transition, finished envs included (no separate ``final_info``).
 Arrays are fresh copies (safe to keep). ``totals()`` gives running totals (episodes, falls, ...).
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
+import gymnasium
 import mujoco
 import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
 
 import motions
 
 from .batch import HumanoidBatch
+from .env import action_space, observation_space
 from .env_config import EnvConfig
+from .frames import RENDER_MODES, FrameRenderer, check_render_mode
 
 
-class VecHumanoidEnv:
-    """``num_envs`` humanoid envs on one MjModel with auto-reset (see module docstring)."""
+class VecHumanoidEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` humanoid envs on one MjModel with same-step auto-reset (see module docstring).
+
+    ``render_mode="rgb_array"``: ``render()`` returns one (height, width, 3) uint8 frame per env.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": list(RENDER_MODES),
+                "render_fps": EnvConfig().control_hz}
 
     def __init__(self, config: EnvConfig | None = None, num_envs: int = 16, seed: int | None = None,
-                 model: mujoco.MjModel | None = None, library: motions.MotionLibrary | None = None):
+                 model: mujoco.MjModel | None = None, library: motions.MotionLibrary | None = None,
+                 render_mode: str | None = None, width: int = 480, height: int = 360):
         self.config = config if config is not None else EnvConfig()
+        self.render_mode = check_render_mode(render_mode)
         self.batch = HumanoidBatch(self.config, num_envs, model=model, library=library, seed=seed)
+        self.metadata = dict(type(self).metadata, render_fps=self.config.control_hz)
         self.num_envs = self.batch.num_envs
         self.observation_size = self.batch.observation_size
         self.action_size = self.batch.action_size
         self.amp_obs_size = self.batch.amp_obs_size
         self.observation_layout = self.batch.observation_layout
         self.joint_names = self.batch.actions.joint_names
+        self.single_observation_space = observation_space(self.observation_size)
+        self.single_action_space = action_space(self.action_size)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._frames = FrameRenderer(self.batch.model, width, height)
         self._totals = self._zero_totals()
         self._needs_reset = True
 
@@ -62,15 +87,45 @@ class VecHumanoidEnv:
         """Normalised actions (..., action_size) whose PD targets are the joint angles ``joint_targets``."""
         return self.batch.actions.actions_for_targets(joint_targets)
 
-    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset every env (``seed`` re-spawns the per-env generators); returns (obs, {"amp_obs"})."""
+    def reset(self, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every env, or those of ``options["reset_mask"]`` ((N,) bool); returns (obs, {"amp_obs"})
+        for all envs. ``seed``: an int re-spawns the per-env generators (``SeedSequence(seed).spawn(N)``),
+        a list of N seeds (or None: keep) re-seeds each env as ``np.random.default_rng(seed)``. Other
+        ``options`` apply to every env reset, as in HumanoidEnv.reset."""
         b = self.batch
-        if seed is not None:
-            for i, s in enumerate(np.random.SeedSequence(seed).spawn(self.num_envs)):
-                b.rngs[i] = np.random.default_rng(s)
-        b.reset_envs(np.arange(self.num_envs))
-        self._needs_reset = False
+        options = dict(options) if options else {}
+        mask = self._reset_mask(options.pop("reset_mask", None))
+        rngs = self._seeded_rngs(seed)
+        if isinstance(seed, (int, np.integer)):
+            super().reset(seed=int(seed))
+        for i in np.flatnonzero(mask).tolist():
+            if rngs[i] is not None:
+                b.rngs[i] = rngs[i]
+        b.reset_envs(np.flatnonzero(mask), options or None)
+        if mask.all():
+            self._needs_reset = False
         return b.obs.copy(), {"amp_obs": b.amp_obs}
+
+    def _reset_mask(self, mask) -> np.ndarray:
+        if mask is None:
+            return np.ones(self.num_envs, dtype=bool)
+        mask = np.asarray(mask)
+        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,) or not mask.any():
+            raise ValueError(f"options['reset_mask'] must be a ({self.num_envs},) bool array with a True entry, "
+                             f"got {mask.dtype} {mask.shape}")
+        return mask
+
+    def _seeded_rngs(self, seed) -> list[np.random.Generator | None]:
+        """One new generator (or None: keep the env's) per env for ``seed`` (see :meth:`reset`)."""
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)):
+            return [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"reset got {len(seeds)} seeds for {self.num_envs} envs")
+        return [None if s is None else np.random.default_rng(s) for s in seeds]
 
     def step(self, actions: np.ndarray):
         if self._needs_reset:
@@ -105,7 +160,8 @@ class VecHumanoidEnv:
         info = {
             "amp_obs": amp_obs,
             "final_obs": final_obs,
-            "done": done,
+            "_final_obs": done,
+            "done": done.copy(),
             "target_reached": reached,
             "fell": fell,
             "unstable": unstable,
@@ -113,7 +169,20 @@ class VecHumanoidEnv:
             "episode_return": ep_ret,
             "episode_targets_reached": ep_targets,
         }
+        for key in ("episode_length", "episode_return", "episode_targets_reached"):
+            info["_" + key] = done.copy()
         return b.obs.copy(), reward.astype(np.float32), terminated, truncated, info
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One RGB frame per env of the current states (render_mode "rgb_array"); None without one."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called on an env made without render_mode; pass render_mode='rgb_array'")
+            return None
+        return tuple(self._frames.frame(self.batch.data(i), self.batch.targets[i]) for i in range(self.num_envs))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Releases the renderer's GL context (VectorEnv.close calls this once)."""
+        self._frames.close()
 
     # Per-env arrays of the engine that, with each simulation's integration state and each env's RNG,
     # make up the whole state of the vector env (what a checkpoint must hold for an exact resume).
