@@ -10,18 +10,31 @@ env's own start states, reset on a fall exactly as the env does.
   (ctrl writes, fall checks and resets happen outside the timed blocks). Also reported for 16 MjData
   stepped in turn (``*_multi_data``), the env's memory pattern, which costs a few % in cache misses.
 * env: ``VecHumanoidEnv`` with 16 envs, everything of ``step`` timed (physics, features, task, resets,
-  output copies).
+  output copies). It is the Gymnasium vector env (``gymnasium.vector.VectorEnv``).
 
-The two are measured in alternating rounds so that load from other processes hits both alike.
+The Gymnasium API's cost, on the same work (``vector_*``, control steps per CPU second of the measuring
+thread, which other processes' load does not change as it changes wall time; MuJoCo steps the batch in
+the calling thread):
+
+* raw batch: the engine alone (``HumanoidBatch.step``, then ``reset_envs`` of the finished envs), no
+  outputs built; ``vector_api_over_raw_batch`` is the env's throughput over this one.
+* sync single envs: ``gymnasium.make_vec(..., vectorization_mode="sync")``, Gymnasium's SyncVectorEnv of
+  16 single ``HumanoidEnv`` (what a vector of single envs costs); ``vector_sync_over_batched`` is its
+  throughput over the env's.
+
+All are measured in alternating rounds so that load from other processes hits them alike.
 """
 from __future__ import annotations
 
 import time
 
+import gymnasium
 import mujoco
 import numpy as np
 
+from actors.batch import HumanoidBatch
 from actors.env_config import EnvConfig
+from actors.gym_registration import ENV_ID
 from actors.vec_env import VecHumanoidEnv
 
 NUM_ENVS = 16
@@ -38,36 +51,41 @@ def run_benchmark(seconds: float = 2.0, config: EnvConfig | None = None, num_env
     actions = rng.uniform(-1.0, 1.0, size=(_ACTION_POOL, num_envs, venv.action_size))
     physics = _RawPhysics(venv, rng)
     physics_n = _RawPhysics(venv, rng, num_datas=num_envs)
+    raw_batch = HumanoidBatch(config, num_envs, seed=0)
+    raw_batch.reset_envs(np.arange(num_envs))
+    fields = {k: v for k, v in config.to_dict().items() if k != "motions"}
+    sync = gymnasium.make_vec(ENV_ID, num_envs, vectorization_mode="sync", motion=list(config.motions), **fields)
+    sync.reset(seed=0)
+    sync_actions = actions.astype(np.float32)
 
     per_round = max(float(seconds), 0.05) / ROUNDS
     phys_steps = phys_time = phys_n_steps = phys_n_time = env_steps = env_time = 0.0
     env_physics = 0.0
+    raw_cpu, api_cpu, sync_cpu = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]  # (control steps, CPU seconds)
     for _ in range(ROUNDS):
+        # The raw batch just before the env and the SyncVectorEnv just after: like with like.
+        n, _, cpu = _timed_steps(lambda a: _raw_batch_step(raw_batch, a), actions, per_round)
+        raw_cpu[0], raw_cpu[1] = raw_cpu[0] + n * num_envs, raw_cpu[1] + cpu
+        before = venv.batch.physics_seconds
+        n, t, cpu = _timed_steps(venv.step, actions, per_round)
+        env_steps += n * num_envs
+        env_time += t
+        env_physics += venv.batch.physics_seconds - before
+        api_cpu[0], api_cpu[1] = api_cpu[0] + n * num_envs, api_cpu[1] + cpu
+        n, _, cpu = _timed_steps(sync.step, sync_actions, per_round / 2)
+        sync_cpu[0], sync_cpu[1] = sync_cpu[0] + n * num_envs, sync_cpu[1] + cpu
         n, t = physics.run(per_round)
         phys_steps += n
         phys_time += t
         n, t = physics_n.run(per_round / 2)
         phys_n_steps += n
         phys_n_time += t
-        b = venv.batch
-        before = b.physics_seconds
-        k = 0
-        start = time.perf_counter()
-        while True:
-            for _ in range(8):
-                venv.step(actions[k % _ACTION_POOL])
-                k += 1
-            elapsed = time.perf_counter() - start
-            if elapsed >= per_round:
-                break
-        env_steps += k * num_envs
-        env_time += elapsed
-        env_physics += b.physics_seconds - before
 
     mj_per_s = phys_steps / phys_time
     limit = mj_per_s / config.substeps
     mj_n_per_s = phys_n_steps / phys_n_time
     env_per_s = env_steps / env_time
+    sync.close()
     totals = venv.totals()
     return {
         "physics_mj_steps_per_s": mj_per_s,
@@ -82,7 +100,34 @@ def run_benchmark(seconds: float = 2.0, config: EnvConfig | None = None, num_env
         "env_substeps": float(config.substeps),
         "env_physics_loop_fraction": env_physics / env_time,
         "env_mean_episode_length": totals["episode_steps"] / max(1, totals["episodes"]),
+        "vector_raw_batch_control_steps_per_cpu_s": raw_cpu[0] / raw_cpu[1],
+        "vector_api_control_steps_per_cpu_s": api_cpu[0] / api_cpu[1],
+        "vector_api_over_raw_batch": (api_cpu[0] / api_cpu[1]) / (raw_cpu[0] / raw_cpu[1]),
+        "vector_sync_single_envs_control_steps_per_cpu_s": sync_cpu[0] / sync_cpu[1],
+        "vector_sync_over_batched": (sync_cpu[0] / sync_cpu[1]) / (api_cpu[0] / api_cpu[1]),
     }
+
+
+def _raw_batch_step(batch: HumanoidBatch, actions: np.ndarray) -> None:
+    """One step of the engine alone: the finished envs are reset as the vector env does, no outputs built."""
+    _, terminated, truncated, _, _ = batch.step(actions)
+    done = terminated | truncated
+    if done.any():
+        batch.reset_envs(np.flatnonzero(done))
+
+
+def _timed_steps(step, actions: np.ndarray, seconds: float) -> tuple[int, float, float]:
+    """(calls, wall seconds, CPU seconds of this thread) of ``step(actions[k])`` over the action pool, in
+    blocks of 8, after about ``seconds`` of wall time."""
+    k, clock, cpu_clock = 0, time.perf_counter, time.thread_time
+    start, cpu_start = clock(), cpu_clock()
+    while True:
+        for _ in range(8):
+            step(actions[k % _ACTION_POOL])
+            k += 1
+        elapsed = clock() - start
+        if elapsed >= seconds:
+            return k, elapsed, cpu_clock() - cpu_start
 
 
 class _RawPhysics:

@@ -1,5 +1,6 @@
-"""The physics / env throughput benchmark runs and reports consistent flat floats (speed itself is not
-asserted here: the machine running the suite is shared)."""
+"""The physics / env throughput benchmark runs and reports consistent flat floats, the Gymnasium vector
+API's figures beside the raw batch's (speed itself is not asserted here: the machine running the suite is
+shared)."""
 import pytest
 
 from benchmarks.physics import run_benchmark
@@ -16,3 +17,10 @@ def test_benchmark_figures_are_consistent():
     assert r["env_overhead_fraction"] == pytest.approx(
         1 - r["env_control_steps_per_s"] / r["physics_control_steps_per_s_limit"])
     assert 0 < r["env_control_steps_per_s"] < 1.2 * r["physics_control_steps_per_s_limit"]
+    # The vector figures: the env is the Gymnasium vector env, measured beside the raw batch and a SyncVectorEnv.
+    api, raw, sync = (r[f"vector_{k}_control_steps_per_cpu_s"] for k in ("api", "raw_batch", "sync_single_envs"))
+    assert min(api, raw, sync) > 0
+    assert r["vector_api_over_raw_batch"] == pytest.approx(api / raw)
+    assert r["vector_sync_over_batched"] == pytest.approx(sync / api)
+    # In CPU time the env cannot beat the engine it runs on by much (it does the same work and more).
+    assert r["vector_api_over_raw_batch"] < 1.2
