@@ -1,6 +1,7 @@
 """The humanoid env as Gymnasium sees it: the registered id, ``check_env``, the spaces and dtypes, rendering,
 and the batched vector env under Gymnasium's vector API (same-step auto-reset, per-env seeds, reset masks),
 checked against Gymnasium's own SyncVectorEnv and RecordEpisodeStatistics."""
+import os
 import subprocess
 import sys
 import warnings
@@ -194,3 +195,14 @@ def test_registration_needs_neither_ray_nor_mujoco():
                           timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip() == "HumanoidEnv"
+
+
+def test_render_without_a_usable_gl_backend_says_what_to_set():
+    code = ("from actors.env import HumanoidEnv\nfrom actors.env_config import EnvConfig\n"
+            "env = HumanoidEnv(EnvConfig(), render_mode='rgb_array')\nenv.reset(seed=0)\nenv.render()\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env.update(MUJOCO_GL="glfw", PYTHONPATH=str(ROOT))  # GLFW needs a display: there is none
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert "RuntimeError: offscreen rendering failed with MUJOCO_GL='glfw'" in proc.stderr
+    assert "set MUJOCO_GL=egl or osmesa" in proc.stderr
