@@ -1,8 +1,11 @@
 """Atomic, validated checkpoints of a training run (``DIR/checkpoints/step-XXXXXXX.pt``), loaded with
-``torch.load(weights_only=True)``."""
+``torch.load(weights_only=True)``; a corrupt newest one is skipped for the newest that loads."""
 from __future__ import annotations
 
+import pickle
 import re
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +25,8 @@ POLICY_KEYS = ("format", "format_version", "kind", "step", "env_steps", "policy_
 #: Run-folder files an export copies beside the policy, where the run has them.
 EXPORTED_FILES = ("config.json", "metrics.jsonl", "summary.json", "eval.json", "curves.png")
 _NAME = re.compile(r"^step-(\d{7,})\.pt$")
+#: What :func:`learner.app.files.write_atomic` leaves behind when the writer is killed mid-save.
+_PARTIAL = re.compile(r"^\.step-\d{7,}\.pt\.tmp-\d+$")
 
 
 class CheckpointError(RuntimeError):
@@ -62,6 +67,58 @@ def latest_checkpoint(run_dir: Path) -> Path:
     return found[-1]
 
 
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def load_latest_checkpoint(run_dir: Path, policy_ok: bool = False,
+                           warn: Callable[[str], None] = _warn) -> tuple[Path, dict[str, Any]]:
+    """The newest checkpoint of ``run_dir`` that loads, and its state. Each newer one that does not
+    load is skipped with a line to ``warn`` saying why; CheckpointError (the newest's reason) if none
+    loads."""
+    found = list_checkpoints(run_dir)
+    if not found:
+        raise CheckpointError(f"{checkpoint_dir(run_dir)}: no checkpoint to resume from")
+    errors = []
+    for path in reversed(found):
+        try:
+            state = load_checkpoint(path, policy_ok=policy_ok)
+        except CheckpointError as exc:
+            errors.append(exc)
+            continue
+        for skipped in errors:
+            warn(f"skipping checkpoint {skipped}; using {path.name}")
+        return path, state
+    if len(errors) == 1:
+        raise errors[0]
+    raise CheckpointError(f"{errors[0]} (and none of the {len(errors) - 1} older checkpoints loads either)")
+
+
+def remove_partial_checkpoints(run_dir: Path) -> list[Path]:
+    """Delete the temporary files of saves that were killed midway (``.step-N.pt.tmp-PID``); one run
+    writes a run folder at a time, so none of them is still being written. Returns what was removed."""
+    folder = checkpoint_dir(run_dir)
+    if not folder.is_dir():
+        return []
+    removed = [p for p in folder.iterdir() if _PARTIAL.match(p.name) and p.is_file()]
+    for p in removed:
+        p.unlink(missing_ok=True)
+    return removed
+
+
+def _load_failure(path: Path, exc: Exception) -> str:
+    """The project's message for a file torch cannot load (torch's own text for a refused pickle advises
+    ``weights_only=False``, which would run whatever code the file carries)."""
+    text = str(exc)
+    if isinstance(exc, pickle.UnpicklingError) and (found := re.search(r"unsupported GLOBAL (\S+)", text)):
+        return (f"{path}: refused: the file holds a Python object ({found.group(1)}), not only tensors and "
+                f"plain data; checkpoints are loaded without running code from them, so it is not loaded")
+    first = text.strip().split(". ")[0].splitlines()[0] if text.strip() else ""
+    if "weights_only" in first or "Weights only" in first:
+        first = ""
+    return f"{path}: corrupt or truncated checkpoint ({type(exc).__name__}{': ' + first[:200] if first else ''})"
+
+
 def load_checkpoint(path: Path, policy_ok: bool = False) -> dict[str, Any]:
     """Load and check a training checkpoint (with ``policy_ok``, an exported policy too); any problem is a
     CheckpointError naming the file."""
@@ -71,7 +128,7 @@ def load_checkpoint(path: Path, policy_ok: bool = False) -> dict[str, Any]:
     except FileNotFoundError as exc:
         raise CheckpointError(f"{path}: no such checkpoint") from exc
     except Exception as exc:  # torch raises many types for truncated / corrupt archives
-        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({type(exc).__name__}: {exc})") from exc
+        raise CheckpointError(_load_failure(path, exc)) from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a phased-amp checkpoint")
     if state.get("format_version") != FORMAT_VERSION:
@@ -94,7 +151,7 @@ def export_policy(run_dir: Path, out_dir: Path) -> Path:
     replay, balancer or actor state) as ``out_dir/checkpoints/step-N.pt``, with the run's files beside
     it; ``phased-amp eval`` and ``render`` read the folder like a run. Returns the policy file."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
-    state = load_checkpoint(latest_checkpoint(run_dir), policy_ok=True)
+    _, state = load_latest_checkpoint(run_dir, policy_ok=True)
     policy = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": POLICY_KIND,
               "step": state["step"], "env_steps": state["env_steps"], "policy_version": state["policy_version"],
               "ppo": {"actor_critic": state["ppo"]["actor_critic"]},

@@ -13,7 +13,7 @@ from actors.env import HumanoidEnv
 from actors.env_config import EnvConfig
 from nets.networks import ActorCritic, Discriminator
 from nets.normalizer import RunningNormalizer
-from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from learner.app.checkpoint import CheckpointError, load_latest_checkpoint
 from learner.app.config import ConfigError, NetworkConfig, TrainConfig
 from learner.app.files import write_json_atomic
 from motions.pose_error import PoseErrorMetric
@@ -70,8 +70,7 @@ def load_run(run_dir: Path, seed: int | None = None) -> RunArtifacts:
     """
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)
-    path = latest_checkpoint(run_dir)
-    state = load_checkpoint(path, policy_ok=True)
+    path, state = load_latest_checkpoint(run_dir, policy_ok=True)  # a broken newest one is skipped
     env = HumanoidEnv(config.env)
     net = config.network
     actor_critic = ActorCritic(env.observation_size, env.action_size, net.policy_hidden, net.activation,

@@ -1,30 +1,35 @@
-"""A training run's folder: its config.json, endpoints.json, the metrics a resumed run forgets, and the
-check that a resumed run computes what its checkpoint did."""
+"""A training run's folder: its config.json, endpoints.json, the metrics a resumed run forgets, the
+partial files a killed save left, and the check that a resumed run computes what its checkpoint did."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 from typing import Any
 
-from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from learner.app.checkpoint import CheckpointError, load_latest_checkpoint, remove_partial_checkpoints
 from learner.app.config import TrainConfig
 from learner.app.files import write_atomic
 from learner.app.monitoring import read_metrics
 
 # Run settings that may differ between a run and its resumption (where and how it is watched).
-_RESUMABLE_RUN_FIELDS = ("address", "metrics_port", "status_every", "out")
+_RESUMABLE_RUN_FIELDS = ("address", "metrics_port", "status_every", "out", "connect_timeout",
+                         "actor_start_timeout", "max_actor_restarts", "actor_restart_window")
 
 
-def open_run_folder(run_dir: Path, config: TrainConfig, resume: bool) -> dict[str, Any] | None:
-    """Create ``run_dir`` and write ``config.json``; with ``resume``, first load the latest checkpoint
-    and check it belongs to this configuration. Returns the checkpoint's state (None without resume)."""
-    state = None
-    if resume:
-        state = load_checkpoint(latest_checkpoint(run_dir))
-        check_same_run(TrainConfig.from_dict(state["config"]), config, run_dir)
+def read_resume_state(run_dir: Path, config: TrainConfig) -> dict[str, Any]:
+    """The newest checkpoint of ``run_dir`` that loads (newer broken ones are skipped, saying why),
+    checked to belong to ``config``; reads only."""
+    _, state = load_latest_checkpoint(run_dir)
+    check_same_run(TrainConfig.from_dict(state["config"]), config, run_dir)
+    return state
+
+
+def write_run_folder(run_dir: Path, config: TrainConfig) -> None:
+    """Create ``run_dir``, write ``config.json`` and remove what killed saves left behind."""
     run_dir.mkdir(parents=True, exist_ok=True)
     config.save(run_dir / "config.json")
-    return state
+    for partial in remove_partial_checkpoints(run_dir):
+        print(f"removed {partial}: the partial file of a save that did not finish", flush=True)
 
 
 def drop_metrics_from(path: Path, step: int) -> None:
