@@ -2,9 +2,15 @@
 from __future__ import annotations
 
 import os
+import socket
+import time
 from typing import Any
 
 import ray
+
+
+class ClusterUnreachable(ConnectionError):
+    """No Ray cluster answers at the given address within the time allowed; the message says why."""
 
 
 def ray_system_config() -> dict[str, Any]:
@@ -14,16 +20,45 @@ def ray_system_config() -> dict[str, Any]:
     return {"max_direct_call_object_size": 8 * 1024 * 1024}
 
 
+def check_reachable(address: str, timeout: float) -> None:
+    """Raise :class:`ClusterUnreachable` unless ``HOST:PORT`` accepts a TCP connection within ``timeout``
+    seconds (retried: a head that is starting may not listen yet). Ray itself retries an unreachable
+    address for a long time; this bounds it."""
+    host, sep, port_text = address.removeprefix("ray://").rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise ClusterUnreachable(f"--address {address!r}: expected auto or [ray://]HOST:PORT")
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            socket.getaddrinfo(host, int(port_text), type=socket.SOCK_STREAM)
+        except socket.gaierror as exc:
+            raise ClusterUnreachable(f"--address {address}: cannot resolve {host!r} ({exc.strerror})") from exc
+        left = deadline - time.monotonic()
+        try:
+            with socket.create_connection((host, int(port_text)), timeout=max(min(left, 5.0), 0.1)):
+                return
+        except OSError as exc:
+            why = exc.strerror or type(exc).__name__
+        if time.monotonic() + 0.5 > deadline:
+            raise ClusterUnreachable(f"--address {address}: no Ray cluster answered within {timeout:g} s "
+                                     f"({why})")
+        time.sleep(0.5)
+
+
 def start_ray(address: str | None = None, num_cpus: int = 2, log_to_driver: bool = False,
-              namespace: str | None = None) -> bool:
+              namespace: str | None = None, connect_timeout: float = 30.0) -> bool:
     """Start Ray unless it runs already; True if started here (the caller then shuts it down).
 
     Without ``address``: always a fresh single-node Ray of our own (``address="local"``), even where a
     ``ray start`` cluster runs on this machine, with :func:`ray_system_config`. With ``address``
-    (``auto`` or HOST:PORT): join that cluster, which runs with its own settings."""
+    (``auto`` or HOST:PORT): join that cluster, which runs with its own settings; a HOST:PORT that
+    does not answer within ``connect_timeout`` seconds raises :class:`ClusterUnreachable`."""
     if ray.is_initialized():
         return False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if address and address != "auto":
+        check_reachable(address, connect_timeout)
     if address:
         ray.init(address=address, log_to_driver=log_to_driver, namespace=namespace)
     else:

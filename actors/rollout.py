@@ -2,6 +2,7 @@
 magnitudes to the balancer and returns the trajectory batch with the report it sent."""
 from __future__ import annotations
 
+import os
 import time
 from typing import Any, NamedTuple, Sequence
 
@@ -43,13 +44,17 @@ class RolloutWorker:
     and normalisers) and the ``weights_version`` it was made under. The style reward is computed
     here with the broadcast discriminator, so a batch holds both raw rewards. ``RolloutActor`` is the
     Ray actor form of this class.
+
+    ``start_seq``: the sequence number of the last report already made under ``actor_id`` (a recreated
+    actor continues its predecessor's numbering, so the balancer takes a report it already applied
+    as a duplicate).
     """
 
     def __init__(self, actor_id: str, env_config: dict, num_envs: int = 16, horizon: int = 32, seed: int = 0,
                  policy_hidden: Sequence[int] = (256, 256), disc_hidden: Sequence[int] = (256, 256),
                  activation: str = "relu", init_log_std: float = -1.0,
                  balancer_name: str | None = None, balancer_namespace: str | None = None,
-                 torch_threads: int = 1):
+                 torch_threads: int = 1, start_seq: int = 0):
         torch.set_num_threads(torch_threads)
         self.actor_id = actor_id
         self.horizon = int(horizon)
@@ -66,7 +71,7 @@ class RolloutWorker:
         self.generator = torch.Generator().manual_seed(int(seed))
         self.versions = (-1, -1)  # (policy_version, weights_version) of the applied broadcast
         self._applied_broadcast: bytes | None = None
-        self.seq = 0
+        self.seq = int(start_seq)
         self._balancer = None
         self._balancer_name, self._balancer_namespace = balancer_name, balancer_namespace
         self.obs, _ = self.env.reset(seed=seed)
@@ -75,6 +80,12 @@ class RolloutWorker:
     def sizes(self) -> dict[str, int]:
         return {"obs": self.obs_size, "action": self.action_size, "amp_obs": self.amp_obs_size,
                 "num_envs": self.env.num_envs, "horizon": self.horizon}
+
+    def placement(self) -> dict[str, Any]:
+        """Where this actor runs: its process id and Ray node (id and IP; None outside Ray)."""
+        on_ray = ray.is_initialized()
+        return {"pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id() if on_ray else None,
+                "node_ip": ray.util.get_node_ip_address() if on_ray else None}
 
     def _balancer_handle(self):
         if self._balancer is None and self._balancer_name is not None:

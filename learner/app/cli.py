@@ -7,6 +7,7 @@ Each sub-command imports only what it needs, so `phased-amp motions` starts in w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -60,13 +61,15 @@ def _train_config(args: argparse.Namespace):
         config = TrainConfig.load(saved)
         # Where and how the resumed run is watched may change; what it computes may not.
         config.run.address, config.run.metrics_port = args.address, args.metrics_port
+        if args.connect_timeout is not None:  # through the dataclass again, which validates it
+            config.run = dataclasses.replace(config.run, connect_timeout=args.connect_timeout)
         return config
     overrides = {k: v for k, v in {
         "motion": args.motion, "iterations": args.iterations, "actors": args.actors,
         "envs_per_actor": args.envs_per_actor, "horizon": args.horizon, "seed": args.seed,
         "out": str(run_dir), "address": args.address, "metrics_port": args.metrics_port,
         "overlap": args.overlap, "learner_threads": args.learner_threads, "schedule": args.schedule, "alpha": args.alpha,
-        "update_interval": args.update_interval}.items() if v is not None}
+        "update_interval": args.update_interval, "connect_timeout": args.connect_timeout}.items() if v is not None}
     config = preset_config(args.preset, **overrides)
     if args.style_form:
         config.amp.form = args.style_form
@@ -103,10 +106,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
         summary = trainer.train()  # Ctrl-C finishes the current step and checkpoints (see Trainer.train)
     finally:
         trainer.close()
+    if summary["gave_up"]:
+        print(f"phased-amp train: {summary['gave_up']}; continue with `phased-amp train --resume --out {run_dir}`",
+              file=sys.stderr)
+        return 3
     if summary["interrupted"]:
         print(f"interrupted after step {summary['steps']}: checkpoint written; continue with "
               f"`phased-amp train --resume --out {run_dir}`", file=sys.stderr)
-        return 130
+        return 128 + summary["signal"]  # the shell's status for a process ended by that signal
     png = plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png", total_steps=config.run.iterations,
                       warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
     print(f"done: {summary['steps']} steps, {summary['env_steps']:,} env steps in {summary['wall_seconds']:.0f} s; "
@@ -219,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", default=None, help="run folder (default runs/<motion>-<schedule>)")
     p.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
+    p.add_argument("--connect-timeout", type=float, default=None,
+                   help="seconds to wait for the cluster at --address before giving up (default 30)")
     p.add_argument("--metrics-port", type=int, default=None,
                    help="serve Prometheus metrics on this port (balancer on port + 1)")
     p.add_argument("--overlap", action="store_true", default=None,

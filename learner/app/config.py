@@ -71,13 +71,27 @@ class RunConfig:
     checkpoint_every: int = 25
     learner_threads: int = 1
     status_every: int = 1
+    # A dead rollout actor is recreated and its batch sampled again; more than max_actor_restarts
+    # restarts within actor_restart_window learner steps stop the run with a checkpoint.
+    max_actor_restarts: int = 3
+    actor_restart_window: int = 100
+    # Seconds to reach the cluster at --address, and to place a (re)created actor.
+    connect_timeout: float = 30.0
+    actor_start_timeout: float = 120.0
 
     def __post_init__(self):
         for name in ("iterations", "actors", "envs_per_actor", "horizon", "checkpoint_every",
-                     "learner_threads", "status_every"):
+                     "learner_threads", "status_every", "actor_restart_window"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"run.{name} = {v!r}: expected an integer >= 1")
+        v = self.max_actor_restarts
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ConfigError(f"run.max_actor_restarts = {v!r}: expected an integer >= 0")
+        for name in ("connect_timeout", "actor_start_timeout"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"run.{name} = {v!r}: expected a number of seconds > 0")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise ConfigError(f"run.seed = {self.seed!r}: expected an integer >= 0")
         if not isinstance(self.motion, str) or not self.motion:

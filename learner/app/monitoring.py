@@ -17,7 +17,8 @@ EXPORTED = ("step", "env_steps", "w_task", "w_style", "weights_version", "ma_tas
             "policy_loss", "value_loss", "episode_length_mean", "fall_rate", "env_steps_per_s", "policy_lag",
             "progress", "approx_kl", "clip_fraction", "explained_variance", "action_std", "policy_entropy",
             "action_mean_abs", "disc_agent_logit", "disc_demo_logit", "grad_penalty", "style_reward_zero_share",
-            "sample_seconds", "learner_seconds")
+            "sample_seconds", "learner_seconds",
+            "actor_restarts")
 
 
 class RunMetrics:

@@ -10,23 +10,41 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import ray
 import torch
 
 from actors.batch import motion_library
 from actors.env import HumanoidEnv
-from actors.ray_setup import start_ray
+from actors.ray_setup import ClusterUnreachable, start_ray
 from actors.rollout import RolloutActor
 from balancer.client import BalancerClient
 from learner.amp_ppo import AMPPPO
-from learner.app.checkpoint import CheckpointError, save_checkpoint, to_numpy_tree, to_torch_tree
+from learner.app.checkpoint import CheckpointError, list_checkpoints, save_checkpoint, to_numpy_tree, to_torch_tree
 from learner.app.config import ConfigError, TrainConfig
 from learner.app.files import write_atomic
 from learner.app.monitoring import RunMetrics
-from learner.app.run_folder import drop_metrics_from, open_run_folder, write_endpoints
+from learner.app.run_folder import drop_metrics_from, read_resume_state, write_endpoints, write_run_folder
 from nets.networks import ActorCritic, Discriminator
 from protocol.messages import make_codec
 from protocol.records import ReportAck, Weights
+
+
+#: Calls to the balancer client, each of which restarts a lost service: a service restarted on a node that
+#: is being lost too (Ray places it before it notices the node is gone) fails once more.
+_BALANCER_ATTEMPTS = 3
+
+
+class ActorFailure(RuntimeError):
+    """Rollout actors died more often than the run allows, or a recreated one could not be placed."""
+
+
+def actor_seed(seed: int, index: int, restarts: int) -> int:
+    """The env and noise seed of actor ``index``: ``seed * 1000 + index`` at first; after its ``restarts``-th
+    restart, one derived from ``(seed, index, restarts)``."""
+    if restarts == 0:
+        return seed * 1000 + index
+    return int(np.random.SeedSequence([seed, index, restarts]).generate_state(1, np.uint64)[0] >> 1)
 
 
 class Trainer:
@@ -38,6 +56,15 @@ class Trainer:
     trains on the batches with exactly ``weights``; metrics are logged, and a checkpoint is written
     every ``checkpoint_every`` steps. With ``overlap`` on, the actors already sample step ``s + 1``
     with the pre-update policy while the learner updates (policy lag 1, recorded as ``policy_lag``).
+
+    A rollout actor that dies (its process or its node lost) is recreated with fresh envs (seeded by
+    :func:`actor_seed`) and asked again for whatever it was doing: a lost batch is sampled again, so
+    every step still trains on K batches. The replacement continues the dead actor's report numbering
+    from the last batch the learner received: if the lost batch's report reached the balancer, the
+    resampled batch's report is a duplicate there, so the balancer counts each trained batch once
+    (keeping the moving averages of the batch it saw first). Restarts are counted
+    (``actor_restarts``); more than ``run.max_actor_restarts`` within ``run.actor_restart_window``
+    steps stop the run after a checkpoint (:class:`ActorFailure` if even the step cannot finish).
     """
 
     def __init__(self, config: TrainConfig, run_dir: Path, resume: bool = False, quiet: bool = False):
@@ -48,8 +75,13 @@ class Trainer:
         torch.set_num_threads(rc.learner_threads)
         torch.manual_seed(rc.seed)
         self.codec = make_codec()
-        resume_state = open_run_folder(self.run_dir, config, resume)
-        self._owns_ray = start_ray(rc.address, num_cpus=max(2, rc.actors), log_to_driver=True)
+        resume_state = read_resume_state(self.run_dir, config) if resume else None
+        try:  # nothing is written to the run folder before the cluster answers
+            self._owns_ray = start_ray(rc.address, num_cpus=max(2, rc.actors), log_to_driver=True,
+                                       connect_timeout=rc.connect_timeout)
+        except ClusterUnreachable as exc:
+            raise ConfigError(str(exc)) from None
+        write_run_folder(self.run_dir, config)
         namespace = ray.get_runtime_context().namespace
 
         # Sizes come from the model and clip, as the actors will build them.
@@ -63,17 +95,19 @@ class Trainer:
         self.step, self.env_steps = 0, 0
 
         name = f"phased-amp-balancer-{os.getpid()}-{id(self)}"
+        self._name, self._namespace = name, namespace
         self.balancer = BalancerClient(
             config.balancer, name, namespace, state=resume_state["balancer"] if resume_state else None,
             metrics_port=None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1),
             on_restart=self._balancer_restarted)
-        self.actors = [
-            RolloutActor.options(name=f"{name}-actor-{i}", namespace=namespace).remote(
-                actor_id=f"actor-{i}", env_config=config.env.to_dict(), num_envs=rc.envs_per_actor,
-                horizon=rc.horizon, seed=rc.seed * 1000 + i, policy_hidden=net.policy_hidden,
-                disc_hidden=net.disc_hidden, activation=net.activation, init_log_std=net.init_log_std,
-                balancer_name=name, balancer_namespace=namespace)
-            for i in range(rc.actors)]
+        self.actor_restarts = [0] * rc.actors  # per actor, run total (its seed derives from it)
+        self._restart_steps: list[int] = []  # the learner step of each restart in this process
+        self._reported_seq = [0] * rc.actors  # seq of the last batch the learner received from each actor
+        self.actors = [self._create_actor(i) for i in range(rc.actors)]
+        try:
+            self.actor_placements = self._wait_placed(range(rc.actors))
+        except ActorFailure as exc:
+            raise ConfigError(f"run.actors = {rc.actors}: {exc}") from None
         if resume_state is not None:
             self._restore(resume_state)
 
@@ -89,90 +123,209 @@ class Trainer:
         write_endpoints(self.run_dir, self.endpoints)
 
     def _balancer_restarted(self) -> None:
-        ray.get([a.reset_balancer.remote() for a in self.actors])
+        self._on_actors("reset_balancer")
         self._write_endpoints()
+
+    # ------------------------------------------------------------------ rollout actors
+    def _create_actor(self, i: int):
+        rc, net = self.config.run, self.config.network
+        restarts = self.actor_restarts[i]
+        options = {"name": f"{self._name}-actor-{i}" + (f"-restart-{restarts}" if restarts else ""),
+                   "namespace": self._namespace}
+        if rc.actors > 1:
+            options["scheduling_strategy"] = "SPREAD"  # across nodes: losing one node loses fewer actors
+        return RolloutActor.options(**options).remote(
+            actor_id=f"actor-{i}", env_config=self.config.env.to_dict(), num_envs=rc.envs_per_actor,
+            horizon=rc.horizon, seed=actor_seed(rc.seed, i, restarts), policy_hidden=net.policy_hidden,
+            disc_hidden=net.disc_hidden, activation=net.activation, init_log_std=net.init_log_std,
+            balancer_name=self._name, balancer_namespace=self._namespace, start_seq=self._reported_seq[i])
+
+    def _wait_placed(self, indices) -> list[dict]:
+        """The placements (pid, node) of actors ``indices``, once they are up; ActorFailure if they are not
+        placed within ``run.actor_start_timeout``."""
+        indices, timeout = list(indices), self.config.run.actor_start_timeout
+        try:
+            return ray.get([self.actors[i].placement.remote() for i in indices], timeout=timeout)
+        except ray.exceptions.GetTimeoutError:
+            raise ActorFailure(f"actor(s) {indices} not placed within {timeout:g} s (run.actor_start_timeout): "
+                               f"no free CPU for them in the cluster?") from None
+
+    def actor_pids(self) -> list[int]:
+        return [p["pid"] for p in self.actor_placements]
+
+    def _recent_restarts(self) -> int:
+        return sum(1 for s in self._restart_steps if s > self.step - self.config.run.actor_restart_window)
+
+    def _replace_actor(self, i: int, why: Exception) -> None:
+        """Recreate actor ``i``, which died (``why``), with fresh envs; ActorFailure once the restarts
+        within the window exceed ``run.max_actor_restarts`` by more than this step can use."""
+        rc = self.config.run
+        lost = self.actor_placements[i]
+        t0 = time.perf_counter()
+        while True:
+            if self._recent_restarts() > rc.max_actor_restarts:
+                raise ActorFailure(f"actor-{i} died again ({type(why).__name__}) after {self._recent_restarts()} "
+                                   f"restarts within {rc.actor_restart_window} steps "
+                                   f"(run.max_actor_restarts = {rc.max_actor_restarts})")
+            try:
+                ray.kill(self.actors[i], no_restart=True)
+            except Exception:  # already gone
+                pass
+            self.actor_restarts[i] += 1
+            self._restart_steps.append(self.step)
+            self.actors[i] = self._create_actor(i)
+            try:
+                self.actor_placements[i] = self._wait_placed([i])[0]
+                break
+            except ray.exceptions.RayActorError as exc:  # died while starting
+                why = exc
+        placed = self.actor_placements[i]
+        print(f"actor-{i} lost on {_node_name(lost)} ({type(why).__name__}): recreated on {_node_name(placed)} "
+              f"in {time.perf_counter() - t0:.1f} s with fresh envs (restart {sum(self.actor_restarts)}; "
+              f"{self._recent_restarts()} within {rc.actor_restart_window} steps, at most "
+              f"{rc.max_actor_restarts}); what it was doing is asked of it again", flush=True)
+
+    def _gather(self, method: str, refs: list, args: list[tuple]) -> list:
+        """``ray.get`` of each actor's call ``method(*args[i])`` (``refs[i]``, already submitted); the call of
+        an actor that died is made again to its replacement."""
+        results = []
+        for i, ref in enumerate(refs):
+            while True:
+                try:
+                    results.append(ray.get(ref))
+                    break
+                except ray.exceptions.RayActorError as exc:
+                    self._replace_actor(i, exc)
+                    ref = getattr(self.actors[i], method).remote(*args[i])
+        return results
+
+    def _on_actors(self, method: str, args: list[tuple] | None = None) -> list:
+        args = [()] * len(self.actors) if args is None else args
+        return self._gather(method, [getattr(a, method).remote(*x) for a, x in zip(self.actors, args)], args)
 
     def _broadcast(self, weights: Weights) -> ray.ObjectRef:
         return ray.put(self.algorithm.broadcast(weights.version, self.codec))
 
-    def _submit(self, broadcast_ref) -> list:
-        return [actor.sample.remote(broadcast_ref) for actor in self.actors]
+    def _submit(self, broadcast_ref) -> tuple:
+        return broadcast_ref, [actor.sample.remote(broadcast_ref) for actor in self.actors]
 
-    def _collect(self, pending: list) -> tuple[list[dict], ReportAck]:
-        """The decoded batches and, once the balancer has applied their reports, the last report's ack."""
-        samples = ray.get(pending)
+    def _collect(self, pending: tuple) -> tuple[list[dict], ReportAck]:
+        """The decoded batches (a lost one sampled again) and, once the balancer has applied their reports,
+        the last report's ack."""
+        broadcast_ref, refs = pending
+        samples = self._gather("sample", refs, [(broadcast_ref,)] * len(refs))
         batches = [self.codec.decode(s.trajectory, expect="trajectory") for s in samples]
-        return batches, self.balancer.settle([s.report for s in samples], [s.ack for s in samples])
+        self._reported_seq = [int(b["seq"]) for b in batches]
+        reports, acks = [s.report for s in samples], [s.ack for s in samples]
+        for attempt in range(_BALANCER_ATTEMPTS):
+            try:
+                return batches, self.balancer.settle(reports, acks)
+            except ray.exceptions.ObjectLostError:
+                # An actor died after its batch came back, and the ack it owned with it: the learner sends
+                # the reports again itself (the balancer ignores those it has applied).
+                acks = [self.balancer.handle.report.remote(r) for r in reports]
+            except ray.exceptions.RayActorError:
+                if attempt + 1 == _BALANCER_ATTEMPTS:
+                    raise
+        raise RuntimeError("unreachable")
+
+    def _balancer_call(self, method: str, *args) -> Any:
+        for attempt in range(_BALANCER_ATTEMPTS):
+            try:
+                return getattr(self.balancer, method)(*args)
+            except ray.exceptions.RayActorError:
+                if attempt + 1 == _BALANCER_ATTEMPTS:
+                    raise
+        raise RuntimeError("unreachable")
 
     def train(self, until: int | None = None) -> dict[str, Any]:
         """Run learner steps up to ``until`` (default: the configured iterations); returns the summary.
 
-        Ctrl-C (SIGINT) does not interrupt a step: the step in progress finishes, a checkpoint is
-        written, and the summary says ``interrupted``. Balancer calls happen in the same order with
-        and without overlap: ``step(s)``, then the reports of batch ``s``, then ``step(s + 1)``.
+        Ctrl-C (SIGINT) or SIGTERM does not interrupt a step: the step in progress finishes, a
+        checkpoint is written, and the summary says ``interrupted`` (``signal``: its number). Too many
+        actor restarts end the run the same way, with ``gave_up`` saying why. Balancer calls happen in
+        the same order with and without overlap: ``step(s)``, then the reports of batch ``s``, then
+        ``step(s + 1)``.
         """
         cfg = self.config
         until = cfg.run.iterations if until is None else min(until, cfg.run.iterations)
         pending, next_weights = None, None
         start_time = time.perf_counter()
         last = None
-        interrupted = False
-        with _deferred_sigint() as stop_requested:
-            while self.step < until:
-                t0 = time.perf_counter()
-                if pending is None:
-                    weights = self.balancer.step(self.step)
-                    pending = self._submit(self._broadcast(weights))
-                else:
-                    weights = next_weights  # published before this batch was sampled
-                batches, ack = self._collect(pending)  # ack: the MAs after exactly the reports of batches <= step
-                pending = None
-                ends_with_save = ((self.step + 1) % cfg.run.checkpoint_every == 0 or self.step + 1 == until
-                                  or stop_requested())
-                if cfg.run.overlap and not ends_with_save:
-                    # The actors sample step s + 1 with the pre-update policy and step s + 1's weights
-                    # while the learner learns from batch s.
-                    next_weights = self.balancer.step(self.step + 1)
-                    pending = self._submit(self._broadcast(next_weights))
-                t_learn = time.perf_counter()
-                stats = self.algorithm.update(batches, weights)
-                learner_seconds = time.perf_counter() - t_learn
-                n = sum(b["task_rewards"].size for b in batches)
-                self.env_steps += n
-                dt = time.perf_counter() - t0
-                record = {"step": self.step, "env_steps": self.env_steps, "w_task": weights.task,
-                          "w_style": weights.style, "weights_version": weights.version, "phase": weights.phase,
-                          "ma_task": ack.ma_task, "ma_style": ack.ma_style,
-                          "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
-                          "iteration_seconds": dt, "balancer_restarts": self.balancer.restarts,
-                          "sample_seconds": max(b["sample_seconds"] for b in batches),
-                          "learner_seconds": learner_seconds,
-                          **_episode_stats(batches), **stats}
-                self.metrics.log(record)
-                last = record
-                self.step += 1
-                if not self.quiet and (self.step % cfg.run.status_every == 0 or self.step == until):
-                    print(_status_line(record, cfg.run.iterations), flush=True)
-                # A checkpoint is only written with nothing in flight (a quiescent system). After a
-                # Ctrl-C with an overlapped batch in flight, one more step learns from it, then saves.
-                if ends_with_save or (stop_requested() and pending is None):
-                    self.save()
-                if stop_requested() and pending is None:
-                    interrupted = True
-                    break
+        stopped_by, gave_up = None, None
+        with _deferred_stop_signals() as stop_signal:
+            try:
+                while self.step < until:
+                    t0 = time.perf_counter()
+                    if pending is None:
+                        weights = self._balancer_call("step", self.step)
+                        pending = self._submit(self._broadcast(weights))
+                    else:
+                        weights = next_weights  # published before this batch was sampled
+                    batches, ack = self._collect(pending)  # ack: the MAs after exactly the reports of batches <= step
+                    pending = None
+                    too_many_restarts = self._recent_restarts() > cfg.run.max_actor_restarts
+                    ends_with_save = ((self.step + 1) % cfg.run.checkpoint_every == 0 or self.step + 1 == until
+                                      or stop_signal() is not None or too_many_restarts)
+                    if cfg.run.overlap and not ends_with_save:
+                        # The actors sample step s + 1 with the pre-update policy and step s + 1's weights
+                        # while the learner learns from batch s.
+                        next_weights = self._balancer_call("step", self.step + 1)
+                        pending = self._submit(self._broadcast(next_weights))
+                    t_learn = time.perf_counter()
+                    stats = self.algorithm.update(batches, weights)
+                    learner_seconds = time.perf_counter() - t_learn
+                    n = sum(b["task_rewards"].size for b in batches)
+                    self.env_steps += n
+                    dt = time.perf_counter() - t0
+                    record = {"step": self.step, "env_steps": self.env_steps, "w_task": weights.task,
+                              "w_style": weights.style, "weights_version": weights.version, "phase": weights.phase,
+                              "ma_task": ack.ma_task, "ma_style": ack.ma_style,
+                              "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
+                              "iteration_seconds": dt, "balancer_restarts": self.balancer.restarts,
+                              "actor_restarts": sum(self.actor_restarts), "actor_nodes": self._actor_nodes(),
+                              "sample_seconds": max(b["sample_seconds"] for b in batches),
+                              "learner_seconds": learner_seconds,
+                              **_episode_stats(batches), **stats}
+                    self.metrics.log(record)
+                    last = record
+                    self.step += 1
+                    if not self.quiet and (self.step % cfg.run.status_every == 0 or self.step == until):
+                        print(_status_line(record, cfg.run.iterations), flush=True)
+                    # A checkpoint is only written with nothing in flight (a quiescent system). After a
+                    # Ctrl-C with an overlapped batch in flight, one more step learns from it, then saves.
+                    if ends_with_save or (stop_signal() is not None and pending is None):
+                        self.save()
+                    if pending is None and self._recent_restarts() > cfg.run.max_actor_restarts:
+                        gave_up = (f"rollout actors died {self._recent_restarts()} times within "
+                                   f"{cfg.run.actor_restart_window} learner steps (run.max_actor_restarts = "
+                                   f"{cfg.run.max_actor_restarts}): stopped after step {self.step} with a "
+                                   f"checkpoint")
+                        break
+                    if stop_signal() is not None and pending is None:
+                        stopped_by = stop_signal()
+                        break
+            except ActorFailure as exc:
+                saved = list_checkpoints(self.run_dir)
+                gave_up = (f"{exc}: stopped at step {self.step} without a new checkpoint (the last is "
+                           f"{saved[-1].name if saved else 'none'})")
         summary = {"steps": self.step, "env_steps": self.env_steps,
                    "wall_seconds": time.perf_counter() - start_time, "final": last,
-                   "endpoints": self.endpoints, "interrupted": interrupted}
-        if self.step >= cfg.run.iterations and last is not None:
+                   "endpoints": self.endpoints, "interrupted": stopped_by is not None, "signal": stopped_by,
+                   "gave_up": gave_up, "actor_restarts": sum(self.actor_restarts)}
+        if self.step >= cfg.run.iterations and last is not None and gave_up is None:
             write_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
         return summary
 
+    def _actor_nodes(self) -> int:
+        return len({p["node_id"] for p in self.actor_placements})
+
     # ------------------------------------------------------------------ checkpoints
     def save(self) -> Path:
-        actor_states = ray.get([a.get_state.remote() for a in self.actors])
+        actor_states = self._on_actors("get_state")
         state = {"step": self.step, "env_steps": self.env_steps, **self.algorithm.state_dict(),
-                 "balancer": self.balancer.state_dict(), "actors": to_torch_tree(actor_states),
-                 "config": self.config.to_dict()}
+                 "balancer": self._balancer_call("state_dict"), "actors": to_torch_tree(actor_states),
+                 "actor_restarts": list(self.actor_restarts), "config": self.config.to_dict()}
         return save_checkpoint(self.run_dir, state)
 
     def _restore(self, state: dict) -> None:
@@ -184,11 +337,18 @@ class Trainer:
         if len(actor_states) != len(self.actors):
             raise CheckpointError(f"{self.run_dir}: checkpoint has {len(actor_states)} actors, run has "
                                   f"{len(self.actors)}")
+        restarts = [int(r) for r in state.get("actor_restarts", [0] * len(self.actors))]
+        if len(restarts) != len(self.actors):
+            raise CheckpointError(f"{self.run_dir}: checkpoint counts restarts of {len(restarts)} actors, run has "
+                                  f"{len(self.actors)}")
         try:
-            ray.get([a.set_state.remote(s) for a, s in zip(self.actors, actor_states)])
+            self._on_actors("set_state", [(s,) for s in actor_states])
         except ray.exceptions.RayTaskError as exc:
             raise CheckpointError(f"{self.run_dir}: the actors' state in the checkpoint does not fit: "
                                   f"{exc.cause if hasattr(exc, 'cause') else exc}") from exc
+        # The window of restarts starts afresh: a resumed run is an operator's new attempt.
+        self.actor_restarts = [r + now for r, now in zip(restarts, self.actor_restarts)]
+        self._reported_seq = [int(s["seq"]) for s in actor_states]
         self.step, self.env_steps = int(state["step"]), int(state["env_steps"])
 
     def close(self) -> None:
@@ -210,30 +370,47 @@ def _episode_stats(batches: list[dict]) -> dict[str, float]:
             "targets_reached": eps["targets_reached_steps"]}
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 @contextlib.contextmanager
-def _deferred_sigint():
-    """Within the block, SIGINT only sets a flag (read with the yielded function); outside the main
-    thread, where handlers cannot be set, nothing changes."""
-    requested = []
+def _deferred_stop_signals():
+    """Within the block, SIGINT (Ctrl-C) and SIGTERM (schedulers, ``timeout``, Kubernetes) only record the
+    signal's number, read with the yielded function (None before one came); a second one stops at once.
+    Outside the main thread, where handlers cannot be set, nothing changes."""
+    requested: list[int] = []
     if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
+        yield lambda: None
         return
 
     def handler(signum, frame):
-        if requested:  # a second Ctrl-C: stop now
-            raise KeyboardInterrupt
-        requested.append(True)
-        print("interrupt: finishing this step and writing a checkpoint (Ctrl-C again to abort)", flush=True)
+        if requested:  # a second signal: stop now
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise SystemExit(128 + signum)
+        requested.append(signum)
+        print(f"{signal.Signals(signum).name}: finishing this step and writing a checkpoint (again to abort)",
+              flush=True)
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {s: signal.signal(s, handler) for s in _STOP_SIGNALS}
     try:
-        yield lambda: bool(requested)
+        yield lambda: requested[0] if requested else None
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _node_name(placement: dict) -> str:
+    """``node IP (id prefix)``, the IP as the cluster knows the node."""
+    node_id = placement["node_id"] or ""
+    ip = next((n["NodeManagerAddress"] for n in ray.nodes() if n["NodeID"] == node_id), placement["node_ip"])
+    return f"node {ip} ({node_id[:8]})"
 
 
 def _status_line(r: dict, total: int) -> str:
     return (f"step {r['step'] + 1:>5}/{total}  env steps {r['env_steps']:>9,}  {r['env_steps_per_s']:>6.0f}/s  "
             f"task {r['task_reward_mean']:.3f}  style {r['style_reward_mean']:.3f}  "
             f"w {r['w_task']:.3f}/{r['w_style']:.3f} (v{r['weights_version']}, {r['phase']})  "
-            f"ep len {r['episode_length_mean']:.0f}  disc acc {r['disc_agent_acc']:.2f}/{r['disc_demo_acc']:.2f}")
+            f"ep len {r['episode_length_mean']:.0f}  disc acc {r['disc_agent_acc']:.2f}/{r['disc_demo_acc']:.2f}"
+            + (f"  actors on {r['actor_nodes']} node(s), {r['actor_restarts']} restart(s)"
+               if r["actor_restarts"] or r["actor_nodes"] > 1 else ""))

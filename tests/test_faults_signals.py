@@ -1,0 +1,67 @@
+"""`phased-amp train` as schedulers and operators meet it: SIGTERM checkpoints like Ctrl-C (exit 143), and an
+unreachable --address fails within --connect-timeout with one line, exit 2, before writing anything."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from learner.app.checkpoint import latest_checkpoint, load_checkpoint
+from learner.app.monitoring import read_metrics
+
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+
+
+def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([str(BIN / "phased-amp"), "train", "--iterations", "500", "--envs-per-actor", "4",
+                             "--horizon", "16", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / "metrics.jsonl").exists() and len(read_metrics(out / "metrics.jsonl")) >= 3:
+                break
+            time.sleep(0.1)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=120)
+        exit_seconds = time.monotonic() - sent
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, output[-3000:]
+    assert "SIGTERM: finishing this step" in output and "checkpoint written" in output
+    assert "Traceback" not in output and "SIGTERM handler" not in output, output[-3000:]
+    steps = len(read_metrics(out / "metrics.jsonl"))
+    assert 3 <= steps < 500
+    assert latest_checkpoint(out).name == f"step-{steps:07d}.pt"  # saved at the last finished step
+    assert load_checkpoint(latest_checkpoint(out))["step"] == steps
+    print(f"\nSIGTERM after {steps} steps: exit 143 {exit_seconds:.1f} s later, checkpoint at step {steps}, 0 steps lost")
+
+
+@pytest.mark.parametrize("address", ["127.0.0.1:1", "notahost:6379"])
+def test_unreachable_address_fails_within_the_connect_timeout_writing_nothing(tmp_path, address):
+    out = tmp_path / "run"
+    started = time.monotonic()
+    proc = subprocess.run([str(BIN / "phased-amp"), "train", "--address", address, "--connect-timeout", "3",
+                           "--iterations", "2", "--out", str(out)], capture_output=True, text=True, timeout=120,
+                          env=ENV)
+    seconds = time.monotonic() - started
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("phased-amp train: --address ") and address in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()  # no config.json, nothing
+    assert seconds < 3 + 20  # the timeout plus the command's start (imports), far from Ray's own retries
+    print(f"\n--address {address} --connect-timeout 3: exit 2 after {seconds:.1f} s: {lines[0]}")
+
+
+def test_connect_timeout_is_validated(tmp_path):
+    proc = subprocess.run([str(BIN / "phased-amp"), "train", "--connect-timeout", "0", "--out", str(tmp_path / "x")],
+                          capture_output=True, text=True, timeout=120, env=ENV)
+    assert proc.returncode == 2 and "run.connect_timeout" in proc.stderr
+    assert not (tmp_path / "x").exists()
