@@ -141,3 +141,32 @@ def test_actors_that_keep_dying_stop_the_run_with_a_checkpoint(ray_local, tmp_pa
     assert latest_checkpoint(out).name == "step-0000003.pt"
     assert load_checkpoint(latest_checkpoint(out))["actor_restarts"] == [1, 0]
     assert not (out / "summary.json").exists()
+
+
+def test_a_step_that_cannot_finish_stops_without_a_new_checkpoint(ray_local, tmp_path):
+    """run.max_actor_restarts = 0 and the replacement dies too, before the step could finish: the run
+    stops at once (no checkpoint of a half-sampled step), saying so."""
+    cfg = preset_config("default", iterations=6, actors=2, checkpoint_every=100, seed=8, out=str(tmp_path / "run"),
+                        **SMALL)
+    cfg.run.max_actor_restarts = 0
+    trainer = Trainer(cfg, tmp_path / "run", quiet=True)
+    try:
+        _kill_at(trainer, step=2, actor=1)
+        wait_placed, replacements = trainer._wait_placed, []
+
+        def placed_then_killed(indices):
+            placements = wait_placed(indices)
+            replacements.append(placements[0]["pid"])
+            os.kill(placements[0]["pid"], signal.SIGKILL)
+            return placements
+
+        trainer._wait_placed = placed_then_killed
+        summary = trainer.train()
+    finally:
+        trainer.close()
+    assert len(replacements) == 1  # one restart tried (the step may use it), none after
+    assert summary["steps"] == 2 and summary["actor_restarts"] == 1
+    assert "actor-1 died again" in summary["gave_up"] and "run.max_actor_restarts = 0" in summary["gave_up"]
+    assert "without a new checkpoint (the last is none)" in summary["gave_up"]
+    assert [r["step"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl")] == [0, 1]
+    assert not (tmp_path / "run" / "checkpoints").exists()

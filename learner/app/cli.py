@@ -54,7 +54,7 @@ def _train_config(args: argparse.Namespace):
         if given or args.preset != "default":
             raise ConfigError(f"--resume continues {run_dir} with its saved config.json; drop "
                               f"{', '.join(given + (['--preset'] if args.preset != 'default' else []))} "
-                              f"(only --address and --metrics-port may change)")
+                              f"(only --address, --metrics-port and --connect-timeout may change)")
         saved = run_dir / "config.json"
         if not saved.is_file():
             raise ConfigError(f"--resume: {saved} does not exist (nothing to resume)")
