@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench venv clean prometheus gl
+.PHONY: run test bench venv clean prometheus gl gpu-check
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -59,3 +59,8 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) runs bench.json .pytest_cache
+
+# Where a GPU is: the learner's first update on CUDA against the CPU's (within tolerance), then a few
+# training steps with the learner on CUDA and the actors on CPUs.
+gpu-check: $(STAMP)
+	$(BIN)/python scripts/gpu_check.py --device cuda

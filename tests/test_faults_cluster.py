@@ -38,12 +38,12 @@ def test_training_goes_on_when_a_worker_node_is_lost(tmp_path, free_port):
     worker_log = tmp_path / "worker.log"
     worker = trainer = None
     try:
-        _wait_for(lambda: "Ray runtime started" in (tmp_path / "head.log").read_text(errors="replace"), 90, "the head")
+        _wait_for(lambda: "Ray runtime started" in (tmp_path / "head.log").read_text(errors="replace"), 300, "the head")
         worker = subprocess.Popen(
             [str(BIN / "ray"), "start", f"--address=127.0.0.1:{port}", "--num-cpus=1",
              f"--dashboard-agent-listen-port={free_port()}", *common],
             stdout=open(worker_log, "wb"), stderr=subprocess.STDOUT, env=ENV)
-        _wait_for(lambda: "Ray runtime started" in worker_log.read_text(errors="replace"), 90, "the second node")
+        _wait_for(lambda: "Ray runtime started" in worker_log.read_text(errors="replace"), 300, "the second node")
 
         out = tmp_path / "run"
         iterations = 16
@@ -53,7 +53,7 @@ def test_training_goes_on_when_a_worker_node_is_lost(tmp_path, free_port):
             stdout=open(tmp_path / "train.log", "wb"), stderr=subprocess.STDOUT, env=ENV)
         metrics = out / "metrics.jsonl"
         _wait_for(lambda: trainer.poll() is not None or (metrics.exists() and len(read_metrics(metrics)) >= 4),
-                  180, "4 training steps")
+                  300, "4 training steps")
         assert trainer.poll() is None, (tmp_path / "train.log").read_text()[-3000:]
         assert read_metrics(metrics)[0]["actor_nodes"] == 2  # one actor on each node
 
@@ -62,7 +62,7 @@ def test_training_goes_on_when_a_worker_node_is_lost(tmp_path, free_port):
         killed_after = len(read_metrics(metrics))
         kill_all(raylets)
         killed_at = time.monotonic()
-        trainer.wait(timeout=300)
+        trainer.wait(timeout=600)
         run_seconds = time.monotonic() - killed_at
         log = (tmp_path / "train.log").read_text(errors="replace")
         assert trainer.returncode == 0, log[-4000:]

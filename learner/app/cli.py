@@ -54,22 +54,24 @@ def _train_config(args: argparse.Namespace):
         if given or args.preset != "default":
             raise ConfigError(f"--resume continues {run_dir} with its saved config.json; drop "
                               f"{', '.join(given + (['--preset'] if args.preset != 'default' else []))} "
-                              f"(only --address, --metrics-port and --connect-timeout may change)")
+                              f"(only --address, --metrics-port, --connect-timeout and --device may change)")
         saved = run_dir / "config.json"
         if not saved.is_file():
             raise ConfigError(f"--resume: {saved} does not exist (nothing to resume)")
         config = TrainConfig.load(saved)
         # Where and how the resumed run is watched may change; what it computes may not.
         config.run.address, config.run.metrics_port = args.address, args.metrics_port
-        if args.connect_timeout is not None:  # through the dataclass again, which validates it
-            config.run = dataclasses.replace(config.run, connect_timeout=args.connect_timeout)
+        changes = {k: v for k, v in (("connect_timeout", args.connect_timeout), ("device", args.device)) if v is not None}
+        if changes:  # through the dataclass again, which validates them
+            config.run = dataclasses.replace(config.run, **changes)
         return config
     overrides = {k: v for k, v in {
         "motion": args.motion, "iterations": args.iterations, "actors": args.actors,
         "envs_per_actor": args.envs_per_actor, "horizon": args.horizon, "seed": args.seed,
         "out": str(run_dir), "address": args.address, "metrics_port": args.metrics_port,
         "overlap": args.overlap, "learner_threads": args.learner_threads, "schedule": args.schedule, "alpha": args.alpha,
-        "update_interval": args.update_interval, "connect_timeout": args.connect_timeout}.items() if v is not None}
+        "update_interval": args.update_interval, "connect_timeout": args.connect_timeout,
+        "device": args.device}.items() if v is not None}
     config = preset_config(args.preset, **overrides)
     if args.style_form:
         config.amp.form = args.style_form
@@ -98,7 +100,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"phased-amp train: {exc}", file=sys.stderr)
         return 2
     print(f"run folder {run_dir}  ({config.run.actors} actors x {config.run.envs_per_actor} envs, "
-          f"{config.run.iterations} steps, schedule {config.balancer.schedule}, preset {config.preset})")
+          f"{config.run.iterations} steps, schedule {config.balancer.schedule}, preset {config.preset}, "
+          f"learner on {trainer.device})")
     if trainer.endpoints.get("learner_metrics"):
         print(f"metrics: learner http://{trainer.endpoints['learner_metrics']}/metrics, "
               f"balancer http://{trainer.endpoints['balancer_metrics']}/metrics")
@@ -232,6 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve Prometheus metrics on this port (balancer on port + 1)")
     p.add_argument("--overlap", action="store_true", default=None,
                    help="actors sample the next batch while the learner updates (policy lag 1)")
+    p.add_argument("--device", default=None, help="the learner's device: auto (CUDA if there is one), cpu, cuda[:N]")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.set_defaults(func=_cmd_train)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -78,6 +79,8 @@ class RunConfig:
     # Seconds to reach the cluster at --address, and to place a (re)created actor.
     connect_timeout: float = 30.0
     actor_start_timeout: float = 120.0
+    # The learner's networks: auto (CUDA where this process sees one), cpu, cuda or cuda:N. Actors stay on CPUs.
+    device: str = "auto"
 
     def __post_init__(self):
         for name in ("iterations", "actors", "envs_per_actor", "horizon", "checkpoint_every",
@@ -92,6 +95,8 @@ class RunConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"run.{name} = {v!r}: expected a number of seconds > 0")
+        if not isinstance(self.device, str) or not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):
+            raise ConfigError(f"run.device = {self.device!r}: expected auto, cpu, cuda or cuda:N")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise ConfigError(f"run.seed = {self.seed!r}: expected an integer >= 0")
         if not isinstance(self.motion, str) or not self.motion:
@@ -174,6 +179,21 @@ class TrainConfig:
         except (OSError, json.JSONDecodeError) as exc:
             raise ConfigError(f"{path}: cannot read config: {exc}") from exc
         return cls.from_dict(data)
+
+
+def resolve_device(name: str) -> str:
+    """The torch device ``run.device`` names in this process: ``auto`` is ``cuda`` where a CUDA device is
+    visible, else ``cpu``; ConfigError for a CUDA device this process does not have."""
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        index = int(name.partition(":")[2] or 0)
+        if not torch.cuda.is_available() or index >= torch.cuda.device_count():
+            raise ConfigError(f"run.device = {name!r}: no such CUDA device here (torch sees "
+                              f"{torch.cuda.device_count()}; built with CUDA: {torch.version.cuda or 'no'})")
+    return name
 
 
 def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:

@@ -13,7 +13,7 @@ from learner.app.monitoring import read_metrics
 
 # Run settings that may differ between a run and its resumption (where and how it is watched).
 _RESUMABLE_RUN_FIELDS = ("address", "metrics_port", "status_every", "out", "connect_timeout",
-                         "actor_start_timeout", "max_actor_restarts", "actor_restart_window")
+                         "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "device")
 
 
 def read_resume_state(run_dir: Path, config: TrainConfig) -> dict[str, Any]:

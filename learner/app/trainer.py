@@ -21,7 +21,7 @@ from actors.rollout import RolloutActor
 from balancer.client import BalancerClient
 from learner.amp_ppo import AMPPPO
 from learner.app.checkpoint import CheckpointError, list_checkpoints, save_checkpoint, to_numpy_tree, to_torch_tree
-from learner.app.config import ConfigError, TrainConfig
+from learner.app.config import ConfigError, TrainConfig, resolve_device
 from learner.app.files import write_atomic
 from learner.app.monitoring import RunMetrics
 from learner.app.run_folder import drop_metrics_from, read_resume_state, write_endpoints, write_run_folder
@@ -74,6 +74,7 @@ class Trainer:
         rc, net = config.run, config.network
         torch.set_num_threads(rc.learner_threads)
         torch.manual_seed(rc.seed)
+        self.device = resolve_device(rc.device)
         self.codec = make_codec()
         resume_state = read_resume_state(self.run_dir, config) if resume else None
         try:  # nothing is written to the run folder before the cluster answers
@@ -90,8 +91,9 @@ class Trainer:
         actor_critic = ActorCritic(env.observation_size, env.action_size, net.policy_hidden, net.activation,
                                    net.init_log_std, learn_std=net.learn_std)
         discriminator = Discriminator(env.amp_obs_size, net.disc_hidden, net.activation)
-        self.algorithm = AMPPPO(actor_critic, discriminator, config.ppo, config.amp, library.sample_amp_demos,
-                                rc.seed)
+        # The broadcast carries CPU arrays whatever the device (nets.networks.state_to_arrays).
+        self.algorithm = AMPPPO(actor_critic.to(self.device), discriminator.to(self.device), config.ppo, config.amp,
+                                library.sample_amp_demos, rc.seed)
         self.step, self.env_steps = 0, 0
 
         name = f"phased-amp-balancer-{os.getpid()}-{id(self)}"
