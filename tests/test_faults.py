@@ -170,3 +170,31 @@ def test_a_step_that_cannot_finish_stops_without_a_new_checkpoint(ray_local, tmp
     assert "without a new checkpoint (the last is none)" in summary["gave_up"]
     assert [r["step"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl")] == [0, 1]
     assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_a_balancer_restart_that_fails_is_tried_again(ray_local, tmp_path):
+    """The balancer is lost, and so is the service restarted for it (as when Ray places it on a node that is
+    being lost too): the learner restarts it once more and the run goes on, every report counted once."""
+    cfg = preset_config("default", iterations=5, actors=1, checkpoint_every=100, seed=9, out=str(tmp_path / "run"),
+                        **SMALL)
+    trainer = Trainer(cfg, tmp_path / "run", quiet=True)
+    try:
+        trainer.train(until=2)
+        start, starts = trainer.balancer._start, []
+
+        def start_one_that_dies_at_once():
+            handle = start()
+            starts.append(handle)
+            if len(starts) == 1:
+                ray.kill(handle, no_restart=True)
+            return handle
+
+        trainer.balancer._start = start_one_that_dies_at_once
+        ray.kill(trainer.balancer.handle, no_restart=True)
+        summary = trainer.train()
+        stats = ray.get(trainer.balancer.handle.stats.remote())
+    finally:
+        trainer.close()
+    assert len(starts) >= 2 and trainer.balancer.restarts >= 2
+    assert summary["steps"] == 5
+    assert stats["reports_accepted"] == 5 and stats["transitions_reported"] == summary["env_steps"]

@@ -30,11 +30,6 @@ from protocol.messages import make_codec
 from protocol.records import ReportAck, Weights
 
 
-#: Calls to the balancer client, each of which restarts a lost service: a service restarted on a node that
-#: is being lost too (Ray places it before it notices the node is gone) fails once more.
-_BALANCER_ATTEMPTS = 3
-
-
 class ActorFailure(RuntimeError):
     """Rollout actors died more often than the run allows, or a recreated one could not be placed."""
 
@@ -219,26 +214,26 @@ class Trainer:
         batches = [self.codec.decode(s.trajectory, expect="trajectory") for s in samples]
         self._reported_seq = [int(b["seq"]) for b in batches]
         reports, acks = [s.report for s in samples], [s.ack for s in samples]
-        for attempt in range(_BALANCER_ATTEMPTS):
-            try:
-                return batches, self.balancer.settle(reports, acks)
-            except ray.exceptions.ObjectLostError:
-                # An actor died after its batch came back, and the ack it owned with it: the learner sends
-                # the reports again itself (the balancer ignores those it has applied).
-                acks = [self.balancer.handle.report.remote(r) for r in reports]
-            except ray.exceptions.RayActorError:
-                if attempt + 1 == _BALANCER_ATTEMPTS:
-                    raise
-        raise RuntimeError("unreachable")
+        try:
+            return batches, self._balancer_call("settle", reports, acks)
+        except ray.exceptions.ObjectLostError:
+            # An actor died after its batch came back, and the ack it owned with it: the learner sends
+            # the reports again itself (the balancer ignores those it has applied).
+            acks = [self.balancer.handle.report.remote(r) for r in reports]
+            return batches, self._balancer_call("settle", reports, acks)
 
     def _balancer_call(self, method: str, *args) -> Any:
-        for attempt in range(_BALANCER_ATTEMPTS):
+        """A balancer client call (which restarts a lost service), tried again while the restart itself
+        fails: Ray may place the new service on a node that is being lost too, and keeps the old one's
+        name until it has noticed; for at most ``run.actor_start_timeout`` seconds."""
+        deadline = time.monotonic() + self.config.run.actor_start_timeout
+        while True:
             try:
                 return getattr(self.balancer, method)(*args)
-            except ray.exceptions.RayActorError:
-                if attempt + 1 == _BALANCER_ATTEMPTS:
+            except (ray.exceptions.RayActorError, ray.exceptions.ActorAlreadyExistsError):
+                if time.monotonic() > deadline:
                     raise
-        raise RuntimeError("unreachable")
+                time.sleep(1.0)
 
     def train(self, until: int | None = None) -> dict[str, Any]:
         """Run learner steps up to ``until`` (default: the configured iterations); returns the summary.
