@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -71,13 +72,31 @@ class RunConfig:
     checkpoint_every: int = 25
     learner_threads: int = 1
     status_every: int = 1
+    # A dead rollout actor is recreated and its batch sampled again; more than max_actor_restarts
+    # restarts within actor_restart_window learner steps stop the run with a checkpoint.
+    max_actor_restarts: int = 3
+    actor_restart_window: int = 100
+    # Seconds to reach the cluster at --address, and to place a (re)created actor.
+    connect_timeout: float = 30.0
+    actor_start_timeout: float = 120.0
+    # The learner's networks: auto (CUDA where this process sees one), cpu, cuda or cuda:N. Actors stay on CPUs.
+    device: str = "auto"
 
     def __post_init__(self):
         for name in ("iterations", "actors", "envs_per_actor", "horizon", "checkpoint_every",
-                     "learner_threads", "status_every"):
+                     "learner_threads", "status_every", "actor_restart_window"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"run.{name} = {v!r}: expected an integer >= 1")
+        v = self.max_actor_restarts
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ConfigError(f"run.max_actor_restarts = {v!r}: expected an integer >= 0")
+        for name in ("connect_timeout", "actor_start_timeout"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"run.{name} = {v!r}: expected a number of seconds > 0")
+        if not isinstance(self.device, str) or not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):
+            raise ConfigError(f"run.device = {self.device!r}: expected auto, cpu, cuda or cuda:N")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise ConfigError(f"run.seed = {self.seed!r}: expected an integer >= 0")
         if not isinstance(self.motion, str) or not self.motion:
@@ -180,6 +199,21 @@ class TrainConfig:
         except (OSError, json.JSONDecodeError) as exc:
             raise ConfigError(f"{path}: cannot read config: {exc}") from exc
         return cls.from_dict(data)
+
+
+def resolve_device(name: str) -> str:
+    """The torch device ``run.device`` names in this process: ``auto`` is ``cuda`` where a CUDA device is
+    visible, else ``cpu``; ConfigError for a CUDA device this process does not have."""
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        index = int(name.partition(":")[2] or 0)
+        if not torch.cuda.is_available() or index >= torch.cuda.device_count():
+            raise ConfigError(f"run.device = {name!r}: no such CUDA device here (torch sees "
+                              f"{torch.cuda.device_count()}; built with CUDA: {torch.version.cuda or 'no'})")
+    return name
 
 
 def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:
