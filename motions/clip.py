@@ -14,6 +14,9 @@ with qvel from ``mj_differentiatePos``. Conventions (see data/README.md for the 
 * Hinge angles still outside the MJCF joint ranges are clamped into them; ``max_clamp`` records the
   largest correction (0.0 for the shipped clips with the shipped model, whose hip_x limits were widened).
 * Quaternions within 1 % of unit norm are renormalised; others (zero, garbage) are rejected.
+* Values a human motion cannot have are rejected at load time, naming the file, the field and the frame:
+  root positions beyond 1 km, joint angles beyond 4 pi, frame durations outside 0.1 ms .. 1 s, and, after
+  differencing, root speeds above 100 m/s or angular speeds above 200 rad/s.
 """
 from __future__ import annotations
 
@@ -73,6 +76,12 @@ _REVOLUTE_AXIS_Z_UP = np.array([0.0, -1.0, 0.0])
 
 _QUAT_NORM_TOL = 1e-2   # larger deviations from unit norm are rejected, smaller ones renormalised
 _DT_REL_TOL = 1e-2      # per-frame durations must agree to this relative tolerance
+# Plausibility bounds, far outside any human motion but small enough that the physics stays finite.
+_MAX_POSITION = 1e3        # m, any root coordinate
+_MAX_ANGLE = 4 * math.pi   # rad, any hinge angle
+_FRAME_DT_RANGE = (1e-4, 1.0)  # s
+_MAX_SPEED = 100.0         # m/s, root linear velocity per axis
+_MAX_ANGULAR_SPEED = 200.0  # rad/s, root angular velocity and hinge velocities
 _LOOP_VALUES = {"wrap": True, "none": False}
 
 
@@ -118,9 +127,17 @@ class MotionClip:
             raise MotionError(f"{name}: qpos must be N x {model.nq} with N >= 2, got {qpos.shape}")
         if not np.isfinite(qpos).all():
             raise MotionError(f"{name}: qpos holds non-finite values")
-        if not (frame_dt > 0 and math.isfinite(frame_dt)):
-            raise MotionError(f"{name}: frame_dt must be positive and finite, got {frame_dt}")
+        where = path if path is not None else name
+        if not (_FRAME_DT_RANGE[0] <= frame_dt <= _FRAME_DT_RANGE[1]):
+            raise MotionError(f"{where}: frame_dt {frame_dt} s is outside {_FRAME_DT_RANGE[0]} .. "
+                              f"{_FRAME_DT_RANGE[1]} s")
         pa, va = _free_joint_adr(model)
+        _check_bound(where, qpos[:, pa:pa + 3], _MAX_POSITION, "root position {axis}", "m", "xyz")
+        hinge_adr = [int(model.jnt_qposadr[j]) for j in range(model.njnt)
+                     if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        hinge_names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)
+                       if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        _check_bound(where, qpos[:, hinge_adr], _MAX_ANGLE, "{axis} angle", "rad", hinge_names)
         norms = np.linalg.norm(qpos[:, pa + 3:pa + 7], axis=1)
         if (np.abs(norms - 1.0) > _QUAT_NORM_TOL).any():
             raise MotionError(f"{name}: root quaternions must have unit norm")
@@ -137,6 +154,13 @@ class MotionClip:
             mujoco.mj_differentiatePos(model, qvel[n - 1], frame_dt, qpos[n - 1], successor)
         else:
             qvel[n - 1] = qvel[n - 2]
+        _check_bound(where, qvel[:, va:va + 3], _MAX_SPEED, "root velocity {axis} (differenced)", "m/s", "xyz")
+        _check_bound(where, qvel[:, va + 3:va + 6], _MAX_ANGULAR_SPEED, "root angular velocity {axis} "
+                     "(differenced)", "rad/s", "xyz")
+        hinge_dof = [int(model.jnt_dofadr[j]) for j in range(model.njnt)
+                     if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        _check_bound(where, qvel[:, hinge_dof], _MAX_ANGULAR_SPEED, "{axis} velocity (differenced)", "rad/s",
+                     hinge_names)
         for arr in (qpos, qvel, drift):
             arr.flags.writeable = False
         return cls(name=name, path=path, frame_dt=float(frame_dt), loop=bool(loop), qpos=qpos,
@@ -242,6 +266,14 @@ def _read_frames(path: Path) -> tuple[np.ndarray, bool]:
         raise fail(f"frame {i} has non-positive duration {durations[i]}")
     if durations.max() - durations.min() > _DT_REL_TOL * durations.mean():
         raise fail(f"frame durations must be uniform (got {durations.min()} .. {durations.max()})")
+    low, high = _FRAME_DT_RANGE
+    if ((durations < low) | (durations > high)).any():
+        i = int(np.argmax((durations < low) | (durations > high)))
+        raise fail(f"frame {i}: duration {durations[i]} s is outside {low} .. {high} s")
+    _check_bound(path, frames[:, 1:4], _MAX_POSITION, "root position {axis} (Y-up)", "m", "xyz")
+    revolute = [(j, c) for j, kind, c in _DEEPMIMIC_JOINTS if kind == "revolute"]
+    _check_bound(path, frames[:, [c for _, c in revolute]], _MAX_ANGLE, "{axis} angle", "rad",
+                 [j for j, _ in revolute])
     for joint, start in [("root", 4)] + [(j, c) for j, kind, c in _DEEPMIMIC_JOINTS if kind == "spherical"]:
         q = frames[:, start:start + 4]
         norms = np.linalg.norm(q, axis=1)
@@ -251,6 +283,16 @@ def _read_frames(path: Path) -> tuple[np.ndarray, bool]:
             raise fail(f"frame {i}: {joint} quaternion has norm {norms[i]:.6g}, not a unit quaternion")
         frames[:, start:start + 4] = q / norms[:, None]
     return frames, _LOOP_VALUES[loop_value]
+
+
+def _check_bound(where, values: np.ndarray, bound: float, field: str, unit: str, columns) -> None:
+    """MotionError naming ``where``, the first frame and the column (``field`` with ``{axis}`` replaced by
+    its name in ``columns``) where ``|values| > bound``."""
+    over = np.abs(values) > bound
+    if over.any():
+        i, j = np.argwhere(over)[0]
+        raise MotionError(f"{where}: frame {i}: {field.format(axis=columns[j])} = {values[i, j]:.6g} {unit} "
+                          f"is outside +-{bound:g} {unit}")
 
 
 def _convert_frames(frames: np.ndarray, model: mujoco.MjModel) -> tuple[np.ndarray, float]:

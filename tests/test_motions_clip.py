@@ -257,6 +257,13 @@ def _set_quat(row, col, quat):
     return fn
 
 
+def _set_durations(value):
+    def fn(doc):
+        for row in doc["Frames"]:
+            row[0] = value
+    return fn
+
+
 MALFORMED = {
     "not_json": (_raw("{this is not json"), "JSON"),
     "empty_file": (_raw(""), "JSON"),
@@ -282,6 +289,13 @@ MALFORMED = {
     "zero_joint_quat": (_mutate(_set_quat(6, 21, [0.0, 0.0, 0.0, 0.0])), "quaternion"),
     "garbage_quat": (_mutate(_set_quat(6, 39, [3.0, 1.0, 2.0, 0.5])), "quaternion"),
     "slightly_too_long_quat": (_mutate(_set_quat(6, 8, [1.05, 0.0, 0.0, 0.0])), "quaternion"),
+    # finite but implausible: rejected at load time, naming the frame and the field
+    "huge_root_position": (_mutate(_set(4, 1, 1e308)), "frame 4: root position x"),
+    "root_teleport": (_mutate(lambda d: d["Frames"][5].__setitem__(1, d["Frames"][5][1] + 50.0)),
+                      "frame 4: root velocity"),
+    "huge_knee_angle": (_mutate(_set(7, 20, 100.0)), "frame 7: right_knee angle"),
+    "frame_time_too_long": (_mutate(_set_durations(5.0)), "frame 0: duration 5.0"),
+    "frame_time_too_short": (_mutate(_set_durations(1e-6)), "frame 0: duration 1e-06"),
 }
 
 
@@ -312,6 +326,14 @@ def test_from_qpos_validates(model):
         MotionClip.from_qpos("bad", np.tile(model.qpos0, (3, 1)), 0.0, True, model)
     with pytest.raises(MotionError):
         MotionClip.from_qpos("bad", np.zeros((3, 35)), 1 / 30, True, model)  # zero root quaternion
+    far = np.tile(model.qpos0, (3, 1))
+    far[:, 0] = 2e3
+    with pytest.raises(MotionError, match="frame 0: root position x"):
+        MotionClip.from_qpos("far", far, 1 / 30, True, model)
+    spinning = np.tile(model.qpos0, (3, 1))
+    spinning[1, 7] = 10.0  # first hinge: 300 rad/s between frames 0 and 1
+    with pytest.raises(MotionError, match="frame 0: .* velocity"):
+        MotionClip.from_qpos("spinning", spinning, 1 / 30, True, model)
 
 
 def test_lowest_geom_height_matches_floor_contacts(model, clips):
