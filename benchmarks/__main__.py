@@ -20,6 +20,11 @@ def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:
 
 
 def run(part: str = "all", seconds: float = 2.0, json_path: str | None = None) -> dict[str, float]:
+    """The figures of ``part``; a bad ``seconds`` or ``json_path`` is a ConfigError before anything runs."""
+    from learner.app.cli_checks import check_seconds, check_writable_file
+
+    check_seconds(seconds)
+    check_writable_file(None if json_path is None else Path(json_path), "--json")
     results: dict[str, float] = {}
     for name in PARTS if part == "all" else (part,):
         print(f"== bench {name} ==", flush=True)
@@ -34,8 +39,14 @@ def run(part: str = "all", seconds: float = 2.0, json_path: str | None = None) -
 
 
 def main(argv: list[str] | None = None) -> int:
+    from learner.app.config import ConfigError
+
     args = build_parser().parse_args(argv)
-    run(args.part, args.seconds, args.json)
+    try:
+        run(args.part, args.seconds, args.json)
+    except ConfigError as exc:
+        print(f"{build_parser().prog}: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -32,8 +32,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if str(source_root) not in sys.path:
         sys.path.insert(0, str(source_root))
     from benchmarks.__main__ import run
+    from learner.app.config import ConfigError
 
-    run(args.part, args.seconds, args.json)
+    try:
+        run(args.part, args.seconds, args.json)
+    except ConfigError as exc:
+        print(f"phased-amp bench: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -76,10 +81,12 @@ def _train_config(args: argparse.Namespace):
 def _cmd_train(args: argparse.Namespace) -> int:
     from learner.app.config import ConfigError
     from learner.app.checkpoint import CheckpointError, list_checkpoints
+    from learner.app.cli_checks import check_train_start, write_error_line
 
     try:
         config = _train_config(args)
         run_dir = Path(config.run.out if not args.resume else args.out)
+        check_train_start(config, run_dir)
         if not args.resume and list_checkpoints(run_dir):
             raise ConfigError(f"{run_dir} already holds a run with checkpoints: pass --resume to continue it, "
                               f"or choose another --out")
@@ -91,8 +98,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     try:
         trainer = Trainer(config, run_dir, resume=args.resume)
-    except (CheckpointError, ConfigError) as exc:
-        print(f"phased-amp train: {exc}", file=sys.stderr)
+    except (CheckpointError, ConfigError, OSError) as exc:
+        print(f"phased-amp train: {write_error_line(exc, run_dir) if isinstance(exc, OSError) else exc}",
+              file=sys.stderr)
         return 2
     print(f"run folder {run_dir}  ({config.run.actors} actors x {config.run.envs_per_actor} envs, "
           f"{config.run.iterations} steps, schedule {config.balancer.schedule}, preset {config.preset})")
@@ -101,6 +109,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"balancer http://{trainer.endpoints['balancer_metrics']}/metrics")
     try:
         summary = trainer.train()  # Ctrl-C finishes the current step and checkpoints (see Trainer.train)
+    except OSError as exc:  # a full disk or a folder gone read-only: the last checkpoint is intact
+        print(f"phased-amp train: {write_error_line(exc, run_dir)}", file=sys.stderr)
+        return 2
     finally:
         trainer.close()
     if summary["interrupted"]:
@@ -118,11 +129,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from learner.app.checkpoint import CheckpointError
     from learner.app.config import ConfigError
     from learner.app.evaluate import evaluate_run
+    from learner.app.cli_checks import check_eval_args
 
     try:
-        if args.episodes < 1 or args.seed < 0:
-            raise ConfigError(f"--episodes must be >= 1 and --seed >= 0 (got {args.episodes}, {args.seed})")
         out = Path(args.out) if args.out else Path(args.run) / "eval.json"
+        check_eval_args(args.episodes, args.seed, out)
         result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed, out=out)
     except (CheckpointError, ConfigError) as exc:
         print(f"phased-amp eval: {exc}", file=sys.stderr)
@@ -139,8 +150,10 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from learner.app.checkpoint import CheckpointError
     from learner.app.config import ConfigError
     from learner.app.render import render_run
+    from learner.app.cli_checks import check_render_args
 
     try:
+        check_render_args(args.seed, Path(args.out))
         result = render_run(Path(args.run), Path(args.out), seconds=args.seconds, seed=args.seed,
                             from_default_pose=args.from_default_pose, width=args.width, height=args.height,
                             fps=args.fps, reference=not args.no_reference)
@@ -154,10 +167,13 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from learner.app.checkpoint import CheckpointError, export_policy
+    from learner.app.cli_checks import check_writable_folder
+    from learner.app.config import ConfigError
 
     try:
+        check_writable_folder(Path(args.out))
         path = export_policy(Path(args.run), Path(args.out))
-    except (CheckpointError, OSError) as exc:
+    except (CheckpointError, ConfigError, OSError) as exc:
         print(f"phased-amp export: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) and the run's files beside it in {args.out}")

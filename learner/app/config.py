@@ -17,6 +17,9 @@ from nets.networks import ACTIVATIONS
 from protocol.records_io import from_plain_dict, to_plain_dict
 
 PRESETS = ("default", "paper")
+#: Seeds are 0 .. 2**32 - 1: the actors' torch generators are seeded with ``seed * 1000 + actor``, which
+#: must stay within torch's 64-bit seed range.
+MAX_SEED = 2**32 - 1
 #: The neck hinges: every shipped clip holds the neck still, so the default preset leaves it out of the
 #: discriminator's input (a policy's neck never is exactly still, and the discriminator would tell by it).
 NECK = ("neck_x", "neck_y", "neck_z")
@@ -78,8 +81,8 @@ class RunConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"run.{name} = {v!r}: expected an integer >= 1")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ConfigError(f"run.seed = {self.seed!r}: expected an integer >= 0")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"run.seed = {self.seed!r}: expected an integer 0 .. {MAX_SEED}")
         if not isinstance(self.motion, str) or not self.motion:
             raise ConfigError(f"run.motion = {self.motion!r}: expected a clip name or path")
         if self.metrics_port is not None and not (0 <= self.metrics_port <= 65534):
@@ -160,6 +163,21 @@ class TrainConfig:
         except (OSError, json.JSONDecodeError) as exc:
             raise ConfigError(f"{path}: cannot read config: {exc}") from exc
         return cls.from_dict(data)
+
+
+def differing_fields(a: TrainConfig, b: TrainConfig, ignore_run: tuple[str, ...] = ()) -> list[str]:
+    """The ``section.field`` names where ``a`` and ``b`` differ, leaving out the run fields ``ignore_run``."""
+    da, db = a.to_dict(), b.to_dict()
+    names = []
+    for section in sorted(set(da) | set(db)):
+        va, vb = da.get(section), db.get(section)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            skip = ignore_run if section == "run" else ()
+            names += [f"{section}.{k}" for k in sorted(set(va) | set(vb))
+                      if k not in skip and va.get(k) != vb.get(k)]
+        elif va != vb:
+            names.append(section)
+    return names
 
 
 def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:

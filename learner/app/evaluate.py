@@ -14,13 +14,17 @@ from actors.env_config import EnvConfig
 from nets.networks import ActorCritic, Discriminator
 from nets.normalizer import RunningNormalizer
 from learner.app.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
-from learner.app.config import ConfigError, NetworkConfig, TrainConfig
+from learner.app.config import ConfigError, NetworkConfig, TrainConfig, differing_fields
 from learner.app.files import write_json_atomic
+from motions.errors import MotionError
 from motions.pose_error import PoseErrorMetric
 from motions.rotations import heading_angle
 
 EVAL_FILE = "eval.json"
 START_MODES = ("alternate", "env")
+#: Run fields that say where and how a run was watched: a resumed or exported run's config.json may
+#: differ from its checkpoint's in these and still describe the same policy.
+_WATCH_FIELDS = ("out", "address", "metrics_port", "status_every")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -65,14 +69,19 @@ def _numpy_norm_state(state: Any, path: Path, name: str) -> dict:
 def load_run(run_dir: Path, seed: int | None = None) -> RunArtifacts:
     """Config, latest checkpoint, env, networks and normalisers of a run folder.
 
-    Every problem (no config.json, no checkpoint, a corrupt checkpoint, weights that do not fit the
+    Every problem (no config.json, no checkpoint, a corrupt checkpoint, a config.json that differs from
+    the configuration saved in the checkpoint, a clip that does not load, weights that do not fit the
     config) is a :class:`~learner.app.checkpoint.CheckpointError` naming the file.
     """
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)
     path = latest_checkpoint(run_dir)
     state = load_checkpoint(path, policy_ok=True)
-    env = HumanoidEnv(config.env)
+    check_config_matches_checkpoint(config, state["config"], run_dir / "config.json", path)
+    try:
+        env = HumanoidEnv(config.env)
+    except MotionError as exc:
+        raise CheckpointError(f"{run_dir / 'config.json'}: env.motions: {exc}") from exc
     net = config.network
     actor_critic = ActorCritic(env.observation_size, env.action_size, net.policy_hidden, net.activation,
                                net.init_log_std)
@@ -95,6 +104,20 @@ def load_run(run_dir: Path, seed: int | None = None) -> RunArtifacts:
     return RunArtifacts(run_dir=run_dir, config=config, checkpoint=path, step=step, env_steps=env_steps,
                         env=env, actor_critic=actor_critic, discriminator=discriminator,
                         obs_norm=obs_norm, amp_norm=amp_norm)
+
+
+def check_config_matches_checkpoint(config: TrainConfig, saved: Any, config_path: Path, checkpoint: Path) -> None:
+    """CheckpointError unless ``config`` (config.json) is the configuration the checkpoint was trained with
+    (``saved``, the checkpoint's own copy), apart from where the run was watched."""
+    try:
+        trained = TrainConfig.from_dict(saved)
+    except ConfigError as exc:
+        raise CheckpointError(f"{checkpoint}: the configuration saved in the checkpoint is invalid: {exc}") from exc
+    changed = differing_fields(trained, config, ignore_run=_WATCH_FIELDS)
+    if changed:
+        raise CheckpointError(f"{config_path} differs from the configuration {checkpoint.name} was trained with "
+                              f"in {', '.join(changed)} (the policy is scored under the settings it was trained "
+                              f"with: restore config.json)")
 
 
 def untrained_policy(env: HumanoidEnv, network: NetworkConfig | None = None, seed: int = 0) -> ActorCritic:

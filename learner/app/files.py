@@ -17,19 +17,37 @@ def write_atomic(path: Path, data: str | bytes | Callable[[IO[bytes]], None],
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "wb") as f:
-            if callable(data):
-                data(f)
-            else:
-                f.write(data.encode() if isinstance(data, str) else data)
-            f.flush()
-            os.fsync(f.fileno())
+        try:
+            with open(tmp, "wb") as f:
+                if callable(data):
+                    data(f)
+                else:
+                    f.write(data.encode() if isinstance(data, str) else data)
+                f.flush()
+                os.fsync(f.fileno())
+        except Exception as exc:
+            # torch.save reports a failed write (ENOSPC, EIO) as a RuntimeError of its own, with the
+            # OSError only in the context: raise that, naming the file.
+            cause = _os_error_in(exc)
+            if cause is None or cause.errno is None:
+                raise
+            raise OSError(cause.errno, cause.strerror, str(path)) from exc
         if check is not None:
             check(tmp)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def _os_error_in(exc: BaseException) -> OSError | None:
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, OSError):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def write_json_atomic(path: Path, obj: Any) -> Path:
