@@ -1,10 +1,14 @@
 """The Ray settings the rollout data flow runs under, and the one way the project starts Ray with them."""
 from __future__ import annotations
 
+import contextlib
 import os
 from typing import Any
 
 import ray
+from ray._private import ray_constants  # no public switch keeps a local node on loopback (see below)
+
+LOOPBACK = "127.0.0.1"
 
 
 def ray_system_config() -> dict[str, Any]:
@@ -19,14 +23,31 @@ def start_ray(address: str | None = None, num_cpus: int = 2, log_to_driver: bool
     """Start Ray unless it runs already; True if started here (the caller then shuts it down).
 
     Without ``address``: always a fresh single-node Ray of our own (``address="local"``), even where a
-    ``ray start`` cluster runs on this machine, with :func:`ray_system_config`. With ``address``
-    (``auto`` or HOST:PORT): join that cluster, which runs with its own settings."""
+    ``ray start`` cluster runs on this machine, with :func:`ray_system_config`, bound to loopback (GCS,
+    raylet, workers and agents listen on 127.0.0.1 only; no dashboard). With ``address`` (``auto`` or
+    HOST:PORT): join that cluster, which runs with its own settings."""
     if ray.is_initialized():
         return False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if address:
         ray.init(address=address, log_to_driver=log_to_driver, namespace=namespace)
     else:
-        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=log_to_driver,
-                 configure_logging=False, namespace=namespace, _system_config=ray_system_config())
+        with _loopback_node_address():
+            ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=log_to_driver,
+                     configure_logging=False, namespace=namespace, _node_ip_address=LOOPBACK,
+                     _system_config=ray_system_config())
     return True
+
+
+@contextlib.contextmanager
+def _loopback_node_address():
+    """Let ``ray.init(_node_ip_address="127.0.0.1")`` keep loopback. On Linux Ray replaces a loopback node
+    address by the machine's outward one (for clusters); the switch it has for single-machine platforms
+    (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``, read once at import) is set only while the local node starts.
+    Ray's servers listen on 127.0.0.1 alone when the node address is loopback."""
+    previous = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = previous
