@@ -18,6 +18,9 @@ from nets.networks import ACTIVATIONS
 from protocol.records_io import from_plain_dict, to_plain_dict
 
 PRESETS = ("default", "paper")
+#: Seeds are 0 .. 2**32 - 1: the actors' torch generators are seeded with ``seed * 1000 + actor``, which
+#: must stay within torch's 64-bit seed range.
+MAX_SEED = 2**32 - 1
 #: The neck hinges: every shipped clip holds the neck still, so the default preset leaves it out of the
 #: discriminator's input (a policy's neck never is exactly still, and the discriminator would tell by it).
 NECK = ("neck_x", "neck_y", "neck_z")
@@ -97,8 +100,8 @@ class RunConfig:
                 raise ConfigError(f"run.{name} = {v!r}: expected a number of seconds > 0")
         if not isinstance(self.device, str) or not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):
             raise ConfigError(f"run.device = {self.device!r}: expected auto, cpu, cuda or cuda:N")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ConfigError(f"run.seed = {self.seed!r}: expected an integer >= 0")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"run.seed = {self.seed!r}: expected an integer 0 .. {MAX_SEED}")
         if not isinstance(self.motion, str) or not self.motion:
             raise ConfigError(f"run.motion = {self.motion!r}: expected a clip name or path")
         if self.metrics_port is not None and not (0 <= self.metrics_port <= 65534):
@@ -214,6 +217,21 @@ def resolve_device(name: str) -> str:
             raise ConfigError(f"run.device = {name!r}: no such CUDA device here (torch sees "
                               f"{torch.cuda.device_count()}; built with CUDA: {torch.version.cuda or 'no'})")
     return name
+
+
+def differing_fields(a: TrainConfig, b: TrainConfig, ignore_run: tuple[str, ...] = ()) -> list[str]:
+    """The ``section.field`` names where ``a`` and ``b`` differ, leaving out the run fields ``ignore_run``."""
+    da, db = a.to_dict(), b.to_dict()
+    names = []
+    for section in sorted(set(da) | set(db)):
+        va, vb = da.get(section), db.get(section)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            skip = ignore_run if section == "run" else ()
+            names += [f"{section}.{k}" for k in sorted(set(va) | set(vb))
+                      if k not in skip and va.get(k) != vb.get(k)]
+        elif va != vb:
+            names.append(section)
+    return names
 
 
 def preset_config(name: str = "default", **run_overrides: Any) -> TrainConfig:
