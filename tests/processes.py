@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 
@@ -37,3 +38,15 @@ def kill_all(pids) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+def wait_for_logged_steps(proc, metrics: Path, steps: int, timeout: float = 180, poll: float = 0.05) -> None:
+    """Return once the run of subprocess ``proc`` has logged ``steps`` steps to ``metrics``, it has ended,
+    or ``timeout`` seconds have passed."""
+    from learner.app.monitoring import read_metrics
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if metrics.exists() and len(read_metrics(metrics)) >= steps:
+            return
+        time.sleep(poll)

@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 import torch
@@ -17,7 +16,7 @@ from learner.app.cli import main
 from learner.app.config import preset_config
 from learner.app.monitoring import read_metrics
 from learner.app.trainer import Trainer
-from processes import descendants, kill_all
+from processes import descendants, kill_all, wait_for_logged_steps
 
 TIMING = ("env_steps_per_s", "iteration_seconds", "sample_seconds", "learner_seconds")
 RUN = dict(iterations=8, actors=1, envs_per_actor=4, horizon=16, update_interval=2, checkpoint_every=2, seed=5)
@@ -41,11 +40,7 @@ def test_driver_sigkill_resumes_to_the_uninterrupted_run_and_partial_saves_are_r
                               stderr=subprocess.DEVNULL, env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
     ray_processes = []
     try:
-        deadline = time.monotonic() + 180
-        while time.monotonic() < deadline and driver.poll() is None:
-            if (out / "metrics.jsonl").exists() and len(read_metrics(out / "metrics.jsonl")) >= 5:
-                break
-            time.sleep(0.05)
+        wait_for_logged_steps(driver, out / "metrics.jsonl", 5)
         assert driver.poll() is None, "the run ended before it could be killed"
         ray_processes = descendants(driver.pid)  # its own local Ray
         driver.send_signal(signal.SIGKILL)

@@ -11,6 +11,7 @@ import pytest
 
 from learner.app.checkpoint import latest_checkpoint, load_checkpoint
 from learner.app.monitoring import read_metrics
+from processes import wait_for_logged_steps
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
@@ -22,11 +23,7 @@ def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
                              "--horizon", "16", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
     try:
-        deadline = time.monotonic() + 180
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (out / "metrics.jsonl").exists() and len(read_metrics(out / "metrics.jsonl")) >= 3:
-                break
-            time.sleep(0.1)
+        wait_for_logged_steps(proc, out / "metrics.jsonl", 3, poll=0.1)
         sent = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         output, _ = proc.communicate(timeout=120)
