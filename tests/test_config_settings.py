@@ -51,3 +51,13 @@ def test_train_saves_settings_in_config_json_and_refuses_bad_ones(tmp_path):
     proc = subprocess.run([str(BIN / "phased-amp"), "train", "--resume", "--set", "amp.gp_weight=5",
                            "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--set" in proc.stderr
+
+
+def test_resume_check_names_the_fields_that_differ_and_ignores_where_a_run_is_watched(tmp_path):
+    from learner.app.checkpoint import CheckpointError
+    from learner.app.run_folder import check_same_run
+
+    saved = preset_config("default")
+    check_same_run(saved, saved.with_settings(["run.metrics_port=9400", "run.connect_timeout=5"]), tmp_path)
+    with pytest.raises(CheckpointError, match=r"\['amp.gp_weight', 'env.mirror_clips'\]"):
+        check_same_run(saved, saved.with_settings(["env.mirror_clips=true", "amp.gp_weight=20"]), tmp_path)

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from learner.app.checkpoint import CheckpointError, load_latest_checkpoint, remove_partial_checkpoints
-from learner.app.config import TrainConfig
+from learner.app.config import TrainConfig, differing_fields
 from learner.app.files import write_atomic
 from learner.app.monitoring import read_metrics
 
@@ -47,12 +47,7 @@ def write_endpoints(run_dir: Path, endpoints: dict[str, str]) -> None:
 
 def check_same_run(saved: TrainConfig, current: TrainConfig, run_dir: Path) -> None:
     """CheckpointError naming the differing fields unless ``current`` computes what ``saved`` did."""
-    a, b = saved.to_dict(), current.to_dict()
-    for d in (a, b):
-        for key in _RESUMABLE_RUN_FIELDS:
-            d["run"].pop(key, None)
-    if a != b:
-        diff = sorted(f"{section}.{k}" for section in a for k in a[section] if isinstance(a[section], dict)
-                      and a[section].get(k) != b.get(section, {}).get(k))
+    diff = differing_fields(saved, current, ignore_run=_RESUMABLE_RUN_FIELDS)
+    if diff:
         raise CheckpointError(f"{run_dir}: --resume with a configuration that differs from the checkpoint's "
-                              f"in {diff or 'its sections'}")
+                              f"in {diff}")
