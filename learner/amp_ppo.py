@@ -65,6 +65,11 @@ class AMPPPO:
                                 amp_norm_state=amp_state, policy_version=self.policy_version,
                                 weights_version=weights_version, codec=codec)
 
+    def set_log_std(self, log_std: float) -> None:
+        """Set the policy's (fixed) log std, for the next broadcast and the update on its batch."""
+        with torch.no_grad():
+            self.actor_critic.actor.log_std.fill_(log_std)
+
     def update(self, batches: Sequence[dict], weights: Weights) -> dict[str, float]:
         """One learner step on ``batches`` (decoded trajectories of one policy version, concatenated
         along the env axis), their rewards combined as ``weights.task * r_task + weights.style * r_style``."""

@@ -41,6 +41,9 @@ class NetworkConfig:
     # discriminator separates it at once and the style reward carries no signal.
     init_log_std: float = -2.9
     learn_std: bool = False
+    # A fixed std that decays: log std moves linearly from init_log_std to final_log_std over the run's
+    # iterations (None: constant). The discriminator sees the noise's jitter in every sampled batch.
+    final_log_std: float | None = None
 
     def __post_init__(self):
         self.policy_hidden = tuple(self.policy_hidden)
@@ -55,6 +58,20 @@ class NetworkConfig:
             raise ConfigError(f"network.learn_std = {self.learn_std!r}: expected true or false")
         if not math.isfinite(self.init_log_std):
             raise ConfigError(f"network.init_log_std = {self.init_log_std!r}: expected a finite number")
+        if self.final_log_std is not None:
+            if (not isinstance(self.final_log_std, (int, float)) or isinstance(self.final_log_std, bool)
+                    or not math.isfinite(self.final_log_std)):
+                raise ConfigError(f"network.final_log_std = {self.final_log_std!r}: expected a finite number or null")
+            if self.learn_std:
+                raise ConfigError("network.final_log_std is a schedule for a fixed std: it cannot be combined "
+                                  "with network.learn_std = true")
+
+    def log_std_at(self, progress: float) -> float | None:
+        """The scheduled log std at ``progress`` (0 .. 1 of the run's iterations); None if it is not scheduled."""
+        if self.final_log_std is None:
+            return None
+        p = min(max(progress, 0.0), 1.0)
+        return self.init_log_std + p * (self.final_log_std - self.init_log_std)
 
 
 @dataclass

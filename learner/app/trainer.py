@@ -202,7 +202,10 @@ class Trainer:
         args = [()] * len(self.actors) if args is None else args
         return self._gather(method, [getattr(a, method).remote(*x) for a, x in zip(self.actors, args)], args)
 
-    def _broadcast(self, weights: Weights) -> ray.ObjectRef:
+    def _broadcast(self, weights: Weights, step: int) -> ray.ObjectRef:
+        log_std = self.config.network.log_std_at(step / self.config.run.iterations)
+        if log_std is not None:  # the batch of `step` is sampled, and then learnt from, with this std
+            self.algorithm.set_log_std(log_std)
         return ray.put(self.algorithm.broadcast(weights.version, self.codec))
 
     def _submit(self, broadcast_ref) -> tuple:
@@ -258,7 +261,7 @@ class Trainer:
                     t0 = time.perf_counter()
                     if pending is None:
                         weights = self._balancer_call("step", self.step)
-                        pending = self._submit(self._broadcast(weights))
+                        pending = self._submit(self._broadcast(weights, self.step))
                     else:
                         weights = next_weights  # published before this batch was sampled
                     batches, ack = self._collect(pending)  # ack: the MAs after exactly the reports of batches <= step
@@ -270,7 +273,7 @@ class Trainer:
                         # The actors sample step s + 1 with the pre-update policy and step s + 1's weights
                         # while the learner learns from batch s.
                         next_weights = self._balancer_call("step", self.step + 1)
-                        pending = self._submit(self._broadcast(next_weights))
+                        pending = self._submit(self._broadcast(next_weights, self.step + 1))
                     t_learn = time.perf_counter()
                     stats = self.algorithm.update(batches, weights)
                     learner_seconds = time.perf_counter() - t_learn
