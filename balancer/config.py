@@ -48,6 +48,9 @@ class BalancerConfig:
     transition_end:  fraction of total_steps where the adaptive phase starts;
                      0 <= warmup_end <= transition_end <= 1.
     update_interval: weights are refreshed every this many learner steps (>= 1).
+    apply_weights:   True (default): the published weights are the schedule's. False: the schedule is
+                     still computed and published as ``scheduled_task``/``_style``, but the weights to
+                     apply stay 0.5/0.5 (what the seed paper's code did: its weights never moved).
     total_steps:     length of the run in learner steps (>= 1); progress is
                      step / total_steps.
 
@@ -85,6 +88,7 @@ class BalancerConfig:
     max_seq: int = INT_LIMIT
     max_seq_jump: int = 1024
     max_message_bytes: int = 4096
+    apply_weights: bool = True
 
     def __post_init__(self) -> None:
         self.validate()
@@ -118,6 +122,8 @@ class BalancerConfig:
                 raise bad(name, f"must satisfy 1 <= {name} <= 2**53 - 1")
             object.__setattr__(self, name, int(value))
 
+        if not isinstance(self.apply_weights, bool):
+            raise bad("apply_weights", "must be true or false")
         if not 0.0 < self.alpha < 1.0:
             raise bad("alpha", "must satisfy 0 < alpha < 1")
         if not self.w_min > 0.0:
@@ -146,7 +152,10 @@ class BalancerConfig:
 
     def fingerprint(self) -> str:
         """Short hash of the fields that decide the weights (saved in state dicts, so that a state is
-        only loaded into a balancer that computes the same weights): all but the LIMIT_FIELDS."""
+        only loaded into a balancer that computes the same weights): all but the LIMIT_FIELDS, and
+        ``apply_weights`` only when it is off (states saved before the field existed keep loading)."""
         fields = {k: v for k, v in self.to_dict().items() if k not in LIMIT_FIELDS}
+        if self.apply_weights:
+            del fields["apply_weights"]
         text = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -12,7 +12,7 @@ from protocol.records import Weights
 from .config import INT_LIMIT, BalancerConfig, BalancerError, BalancerLimitError
 
 PHASES = ("initial", "transition", "adaptive", "fixed")
-STATE_FORMAT = 1
+STATE_FORMAT = 2
 
 # key -> type of every entry of RewardBalancer.state_dict()
 _STATE_TYPES: dict[str, type] = {
@@ -29,7 +29,11 @@ _STATE_TYPES: dict[str, type] = {
     "published_version": int,
     "published_phase": str,
     "published_step": int,
+    "published_scheduled_task": float,
+    "published_scheduled_style": float,
 }
+#: Keys a format-1 state (saved before the balancer could observe without applying) lacks.
+_FORMAT_2_KEYS = ("published_scheduled_task", "published_scheduled_style")
 
 
 def _real(name: str, value: Any) -> float:
@@ -82,7 +86,9 @@ class RewardBalancer:
       `lam = (p - warmup_end) / (transition_end - warmup_end)` while
       `p < transition_end`; the computed weights after. `phase` is
       `"initial"`, `"transition"` or `"adaptive"` (always `"fixed"` for the
-      fixed schedule).
+      fixed schedule). That is the published `scheduled_task`/`_style`; the
+      weights to apply (`task`/`style`) are the same, or 0.5 / 0.5 with
+      `config.apply_weights` off (the schedule observed, not applied).
     - A rejected report (NaN, infinite, negative, count < 1 or over
       `config.max_count`, a `transitions_reported` that would pass 2**53 - 1,
       wrong types incl. bool) raises a clear BalancerError (subclass ValueError)
@@ -215,7 +221,8 @@ class RewardBalancer:
         self._last_step = s
         if s >= self._next_refresh:
             task, style, phase = self._target(s)
-            self._published = Weights(task, style, self._published.version + 1, phase, s)
+            applied = (task, style) if self._cfg.apply_weights else (0.5, 0.5)
+            self._published = Weights(*applied, self._published.version + 1, phase, s, task, style)
             interval = self._cfg.update_interval
             self._next_refresh = (s // interval + 1) * interval
         return self._published
@@ -253,6 +260,8 @@ class RewardBalancer:
             "published_version": w.version,
             "published_phase": w.phase,
             "published_step": w.step,
+            "published_scheduled_task": w.scheduled_task,
+            "published_scheduled_style": w.scheduled_style,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -260,6 +269,9 @@ class RewardBalancer:
         as it was, on wrong keys, types or values or a different config."""
         if not isinstance(state, Mapping):
             raise BalancerError(f"state must be a mapping, got {type(state).__name__}")
+        if state.get("format") == 1 and not any(k in state for k in _FORMAT_2_KEYS):
+            state = {**state, "format": STATE_FORMAT, "published_scheduled_task": state.get("published_task"),
+                     "published_scheduled_style": state.get("published_style")}
         missing = sorted(set(_STATE_TYPES) - set(state))
         extra = sorted(str(k) for k in state if k not in _STATE_TYPES)
         if missing or extra:
@@ -310,4 +322,5 @@ class RewardBalancer:
         self._next_refresh = v["next_refresh"]
         self._published = Weights(v["published_task"], v["published_style"],
                                   v["published_version"], v["published_phase"],
-                                  v["published_step"])
+                                  v["published_step"], v["published_scheduled_task"],
+                                  v["published_scheduled_style"])

@@ -27,7 +27,8 @@ class BalancerMetrics:
     so several balancers and a learner can share a process).
 
     Prefix ``phased_amp_balancer_``. Gauges ``ma_task``, ``ma_style``, ``weight_task``, ``weight_style``
-    (the published weights, the ones the learner uses), ``computed_weight_task``/``_style`` (what the
+    (the published weights, the ones the learner uses), ``scheduled_weight_task``/``_style`` (what the
+    schedule published: the same unless the balancer only observes), ``computed_weight_task``/``_style`` (what the
     current MAs would give), ``weights_version``, ``published_step``, ``next_refresh_step``,
     ``transitions_reported``, ``actors_seen``, and ``phase{phase=...}`` (1 for the published phase, 0 for
     the others). Counters ``reports_accepted_total``, ``reports_duplicate_total``, ``reports_missing_total``
@@ -50,6 +51,10 @@ class BalancerMetrics:
         self.ma_style = gauge("ma_style", "EMA of the reported mean |r_style|")
         self.weight_task = gauge("weight_task", "Published task weight (used by the learner)")
         self.weight_style = gauge("weight_style", "Published style weight (used by the learner)")
+        self.scheduled_task = gauge("scheduled_weight_task", "Task weight the schedule published (applied "
+                                    "unless the balancer only observes)")
+        self.scheduled_style = gauge("scheduled_weight_style", "Style weight the schedule published (applied "
+                                     "unless the balancer only observes)")
         self.computed_task = gauge("computed_weight_task", "Task weight computed from the current MAs")
         self.computed_style = gauge("computed_weight_style", "Style weight computed from the current MAs")
         self.version = gauge("weights_version", "Version of the published weights (0: none yet)")
@@ -83,6 +88,8 @@ class BalancerMetrics:
         w = balancer.published
         self.weight_task.set(w.task)
         self.weight_style.set(w.style)
+        self.scheduled_task.set(w.scheduled_task)
+        self.scheduled_style.set(w.scheduled_style)
         self.version.set(w.version)
         self.published_step.set(w.step)
         self.next_refresh.set(balancer.next_refresh)

@@ -29,6 +29,8 @@ WEIGHTS_SCHEMA = MessageSchema("weights", {
     "version": int,
     "phase": str,
     "step": int,
+    "scheduled_task": Scalar(float, finite=True),
+    "scheduled_style": Scalar(float, finite=True),
 })
 
 BROADCAST_SCHEMA = MessageSchema("broadcast", {

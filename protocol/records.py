@@ -23,14 +23,25 @@ class RewardReport:
 
 @dataclass(frozen=True)
 class Weights:
-    """Reward weights published by the balancer. ``version`` 0 means nothing has been published yet
-    (the 0.5/0.5 placeholder); ``step`` is the learner step they were published at."""
+    """Reward weights published by the balancer. ``task``/``style`` are the weights to apply;
+    ``scheduled_task``/``scheduled_style`` what the balancer's schedule computed (the same unless the
+    balancer only observes, applying 0.5/0.5; None given: the applied ones). ``version`` 0 means
+    nothing has been published yet (the 0.5/0.5 placeholder); ``step`` is the learner step they were
+    published at."""
 
     task: float
     style: float
     version: int
     phase: str
     step: int
+    scheduled_task: float | None = None
+    scheduled_style: float | None = None
+
+    def __post_init__(self):
+        if self.scheduled_task is None:
+            object.__setattr__(self, "scheduled_task", self.task)
+        if self.scheduled_style is None:
+            object.__setattr__(self, "scheduled_style", self.style)
 
 
 @dataclass(frozen=True)

@@ -273,7 +273,7 @@ def test_default_config():
     assert BalancerConfig().to_dict() == dict(
         schedule="phased", alpha=0.9, w_min=0.2, w_max=5.0, warmup_end=0.2,
         transition_end=0.3, update_interval=100, total_steps=10_000, max_actor_id_chars=128, max_actors=4096,
-        max_count=2**24, max_seq=2**53 - 1, max_seq_jump=1024, max_message_bytes=4096)
+        max_count=2**24, max_seq=2**53 - 1, max_seq_jump=1024, max_message_bytes=4096, apply_weights=True)
 
 
 @pytest.mark.parametrize("field,value", [
@@ -369,7 +369,7 @@ def _state_after_work():
     lambda s: s.update(next_refresh=1.0),
     lambda s: s.update(ma_style=math.nan),
     lambda s: s.update(ma_style=-1.0),
-    lambda s: s.update(format=2),
+    lambda s: s.update(format=3),
     lambda s: s.update(config_fingerprint="0" * 16),
     lambda s: s.update(next_refresh=250),  # not > last_step
     lambda s: s.update(next_refresh=301),  # not a multiple of update_interval
@@ -420,3 +420,37 @@ def test_core_imports_only_stdlib_config_and_records(src):
 def test_package_import_does_not_import_ray():
     code = "import sys, balancer; assert 'ray' not in sys.modules and 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# ------------------------------------------------------- observing without applying
+def _publish_over(b, steps=range(0, 1000, 50)):
+    published = []
+    for s in steps:
+        b.report(task=0.3, style=0.1, count=8)
+        published.append(b.step(s))
+    return published
+
+
+def test_observing_balancer_applies_half_half_and_publishes_the_schedule():
+    applied, observed = _publish_over(make(total_steps=1000)), _publish_over(make(total_steps=1000, apply_weights=False))
+    assert [(w.task, w.style) for w in observed] == [(0.5, 0.5)] * len(observed)
+    assert [(w.scheduled_task, w.scheduled_style, w.phase, w.version) for w in observed] == [
+        (w.task, w.style, w.phase, w.version) for w in applied]
+    assert [(w.scheduled_task, w.scheduled_style) for w in applied] == [(w.task, w.style) for w in applied]
+    assert observed[-1].scheduled_task == pytest.approx(0.25 / (0.25 + 0.75)) and observed[-1].phase == "adaptive"
+
+
+def test_observing_is_part_of_the_fingerprint_and_survives_a_state_round_trip():
+    assert BalancerConfig(apply_weights=False).fingerprint() != BalancerConfig().fingerprint()
+    b = make(total_steps=1000, apply_weights=False)
+    _publish_over(b)
+    c = make(total_steps=1000, apply_weights=False)
+    c.load_state_dict(b.state_dict())
+    assert c.published == b.published and c.published.task == 0.5 != c.published.scheduled_task
+    with pytest.raises(BalancerError, match="config_fingerprint"):
+        make(total_steps=1000).load_state_dict(b.state_dict())
+
+
+def test_bad_apply_weights_refused():
+    with pytest.raises(BalancerError, match="apply_weights"):
+        BalancerConfig(apply_weights="no")

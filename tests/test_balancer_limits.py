@@ -266,7 +266,9 @@ STATE_BEFORE_THE_LIMITS = {
 def test_a_state_saved_before_the_limits_still_loads():
     svc = BalancerService(BalancerConfig.from_dict({"schedule": "phased"}), state=STATE_BEFORE_THE_LIMITS)
     state = svc.state_dict()
-    assert state["balancer"] == STATE_BEFORE_THE_LIMITS["balancer"]
+    # the fingerprint still matches; the state comes back in format 2, the scheduled weights = the published
+    assert state["balancer"] == {**STATE_BEFORE_THE_LIMITS["balancer"], "format": 2,
+                                 "published_scheduled_task": 0.5, "published_scheduled_style": 0.5}
     assert state["seen"] == STATE_BEFORE_THE_LIMITS["seen"]
     assert state["counters"]["rejected"] == {**STATE_BEFORE_THE_LIMITS["counters"]["rejected"], "limit": 0}
     assert svc.report(report(actor_id="actor-1", seq=4)).outcome == "accepted"

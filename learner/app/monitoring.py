@@ -28,6 +28,10 @@ GAUGES = (
     Exported("step", "step", "Learner step of the latest update (0-based)"),
     Exported("w_task", "w_task", "Task reward weight the step was trained with"),
     Exported("w_style", "w_style", "Style reward weight the step was trained with"),
+    Exported("w_task_scheduled", "w_task_scheduled", "Task weight the balancer's schedule computed (applied "
+             "unless it only observes)"),
+    Exported("w_style_scheduled", "w_style_scheduled", "Style weight the balancer's schedule computed (applied "
+             "unless it only observes)"),
     Exported("weights_version", "weights_version", "Version of the balancer weights the step used"),
     Exported("ma_task", "ma_task", "Balancer's moving average of |r_task| after the step's reports"),
     Exported("ma_style", "ma_style", "Balancer's moving average of |r_style| after the step's reports"),

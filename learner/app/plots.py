@@ -11,7 +11,9 @@ from learner.app.files import write_atomic
 #: Panels: (title, [(metric key, label)], right-axis series or None).
 PANELS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[tuple[str, str], ...]], ...] = (
     ("rewards (per step)", (("task_reward_mean", "task"), ("style_reward_mean", "style")), ()),
-    ("balancer weights", (("w_task", "w_task"), ("w_style", "w_style")), ()),
+    ("balancer weights (applied; scheduled)", (("w_task", "w_task"), ("w_style", "w_style"),
+                                               ("w_task_scheduled", "w_task scheduled"),
+                                               ("w_style_scheduled", "w_style scheduled")), ()),
     ("balancer moving averages", (("ma_task", "MA task"), ("ma_style", "MA style")), ()),
     ("discriminator", (("disc_loss", "loss"),), (("disc_agent_acc", "agent acc"), ("disc_demo_acc", "demo acc"))),
     ("episodes", (("episode_length_mean", "length (steps)"),), (("fall_rate", "fall rate"),)),

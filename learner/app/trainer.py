@@ -282,6 +282,8 @@ class Trainer:
                     dt = time.perf_counter() - t0
                     record = {"step": self.step, "env_steps": self.env_steps, "w_task": weights.task,
                               "w_style": weights.style, "weights_version": weights.version, "phase": weights.phase,
+                              "w_task_scheduled": weights.scheduled_task,
+                              "w_style_scheduled": weights.scheduled_style,
                               "ma_task": ack.ma_task, "ma_style": ack.ma_style,
                               "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
                               "iteration_seconds": dt, "balancer_restarts": self.balancer.restarts,
