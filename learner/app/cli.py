@@ -2,7 +2,7 @@
 
 Sub-commands: `motions` lists the shipped reference clips, `bench` runs the shipped benchmarks,
 `train` runs AMP training (local Ray by default, a cluster with --address), `eval` scores a run,
-`diagnose` shows what tells its motion from the clip.
+`diagnose` shows what tells its motion from the clip, `experiment` trains, judges and tabulates a grid of runs.
 Each sub-command imports only what it needs, so `phased-amp motions` starts in well under a second.
 """
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -210,6 +211,30 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from learner.app.checkpoint import CheckpointError
+    from learner.app.config import ConfigError
+    from learner.app.experiments.runner import run_experiment
+
+    stem = Path(args.config).stem
+    out = Path(args.out or f"runs/experiment-{stem}-{args.budget}")
+    command = "phased-amp " + " ".join(shlex.quote(a) for a in args.argv)
+    for name, value in (("--parallel", args.parallel), ("--max-runs", args.max_runs)):
+        if value is not None and value < 1:
+            print(f"phased-amp experiment: {name} {value}: expected an integer >= 1", file=sys.stderr)
+            return 2
+    try:
+        return run_experiment(Path(args.config), args.budget, out, parallel=args.parallel, address=args.address,
+                              max_runs=args.max_runs, progress_every=args.progress_every, command=command)
+    except (ConfigError, CheckpointError) as exc:
+        print(f"phased-amp experiment: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("phased-amp experiment: interrupted; the same command resumes it (finished runs are kept)",
+              file=sys.stderr)
+        return 130
+
+
 def _cmd_ray_config(args: argparse.Namespace) -> int:
     from actors.ray_setup import ray_system_config
 
@@ -288,6 +313,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.set_defaults(func=_cmd_train)
 
+    p = sub.add_parser("experiment", help="train a grid of runs (configurations x motions x seeds) as Ray tasks, "
+                                          "judge them and write results.md / results.csv / figures")
+    p.add_argument("config", help="the grid's TOML file, e.g. experiments/paper.toml")
+    p.add_argument("--budget", choices=("smoke", "cpu", "paper"), default="smoke",
+                   help="smoke: the whole grid in minutes (checks the pipeline); cpu: the runs this 2-core "
+                        "machine can afford; paper: 10,000 steps per run, for a cluster (default smoke)")
+    p.add_argument("--out", default=None, help="experiment folder (default runs/experiment-<file>-<budget>); "
+                                               "on a cluster, a folder every node can write")
+    p.add_argument("--parallel", type=int, default=None,
+                   help="runs at once (default: the cluster's CPUs / rollout actors per run)")
+    p.add_argument("--max-runs", type=int, default=None,
+                   help="train at most this many unfinished runs in this call, then report (exit 3 if runs are left)")
+    p.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
+    p.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (default 60)")
+    p.set_defaults(func=_cmd_experiment)
+
     p = sub.add_parser("eval", help="evaluate a trained run (writes DIR/eval.json)")
     p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes, half from reference states, half from the default pose (default 20)")
@@ -298,7 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     return args.func(args)
 
 

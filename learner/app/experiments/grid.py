@@ -1,0 +1,195 @@
+"""An experiment grid from its TOML file: configurations x motions x seeds at one budget, as the list of
+runs (each a validated TrainConfig) the runner trains."""
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from learner.app.config import PRESETS, ConfigError, TrainConfig, preset_config
+
+BUDGETS = ("smoke", "cpu", "paper")
+_GRID_KEYS = {"name", "description", "preset", "motions", "seeds", "eval_episodes", "configurations", "budgets",
+              "judge"}
+_CONFIGURATION_KEYS = {"description", "settings", "same_as", "paper_disc_reward"}
+_BUDGET_KEYS = {"iterations", "motions", "seeds", "configurations", "settings", "eval_episodes", "judge",
+                "description"}
+JUDGE_DEFAULTS = {"envs": 16, "steps": 200, "updates": 2000, "minibatch": 4096, "lr": 1e-4, "gp_weight": 10.0,
+                  "hidden": [256, 256]}
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """One named configuration: config settings (``SECTION.FIELD`` -> value) on top of the preset, or an
+    alias (``same_as``) of another that this system runs identically."""
+    name: str
+    description: str
+    settings: dict[str, Any]
+    same_as: str | None = None
+    paper_disc_reward: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the grid: its folder name under ``OUT/runs`` and its complete config."""
+    name: str
+    configuration: str
+    motion: str
+    seed: int
+    config: TrainConfig
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A grid at one budget: its configurations (aliases included), the motions, seeds and runs."""
+    name: str
+    description: str
+    budget: str
+    iterations: int
+    configurations: tuple[Configuration, ...]
+    motions: tuple[str, ...]
+    seeds: tuple[int, ...]
+    eval_episodes: int
+    judge: dict[str, Any]
+    runs: tuple[RunSpec, ...]
+    source: dict[str, Any]
+
+    def configuration(self, name: str) -> Configuration:
+        return next(c for c in self.configurations if c.name == name)
+
+    def runs_of(self, configuration: str, motion: str) -> list[RunSpec]:
+        """The runs a configuration's results come from (an alias's: its target's)."""
+        target = self.configuration(configuration).same_as or configuration
+        return [r for r in self.runs if r.configuration == target and r.motion == motion]
+
+
+def _fail(path: Path, what: str) -> ConfigError:
+    return ConfigError(f"{path}: {what}")
+
+
+def _check_keys(path: Path, where: str, table: Any, allowed: set[str]) -> dict:
+    if not isinstance(table, dict):
+        raise _fail(path, f"{where} must be a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise _fail(path, f"{where}: unknown key(s) {unknown} (allowed: {sorted(allowed)})")
+    return table
+
+
+def _int_list(path: Path, where: str, value: Any) -> tuple[int, ...]:
+    if (not isinstance(value, list) or not value
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)):
+        raise _fail(path, f"{where} = {value!r}: expected a non-empty list of integers >= 0")
+    if len(set(value)) != len(value):
+        raise _fail(path, f"{where} = {value!r}: seeds repeat")
+    return tuple(value)
+
+
+def _str_list(path: Path, where: str, value: Any) -> tuple[str, ...]:
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        raise _fail(path, f"{where} = {value!r}: expected a non-empty list of names")
+    if len(set(value)) != len(value):
+        raise _fail(path, f"{where} = {value!r}: names repeat")
+    return tuple(value)
+
+
+def _settings(path: Path, where: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise _fail(path, f"{where} must be a table of \"SECTION.FIELD\" = value, got {type(value).__name__}")
+    for key in value:
+        if key.count(".") != 1:
+            raise _fail(path, f"{where}: {key!r} is not SECTION.FIELD (e.g. \"balancer.alpha\")")
+    return dict(value)
+
+
+def _as_setting_strings(settings: Mapping[str, Any]) -> list[str]:
+    return [f"{key}={json.dumps(value)}" for key, value in settings.items()]
+
+
+def read_grid_file(path: Path) -> dict[str, Any]:
+    """The TOML file's tables (ConfigError naming the file for a missing or malformed one)."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise _fail(path, f"cannot read the experiment file: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise _fail(path, f"not valid TOML: {exc}") from None
+
+
+def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Grid:
+    """The grid of the TOML file at ``path`` at ``budget``, every run's config built and validated
+    (preset, then the configuration's settings, then the budget's; ConfigError naming the problem)."""
+    path = Path(path)
+    data = read_grid_file(path) if data is None else data
+    _check_keys(path, "the file", data, _GRID_KEYS)
+    if budget not in BUDGETS:
+        raise ConfigError(f"--budget {budget!r}: expected one of {', '.join(BUDGETS)}")
+    budgets = _check_keys(path, "[budgets]", data.get("budgets", {}), set(BUDGETS))
+    if budget not in budgets:
+        raise _fail(path, f"has no [budgets.{budget}] table (it has: {', '.join(budgets) or 'none'})")
+    b = _check_keys(path, f"[budgets.{budget}]", budgets[budget], _BUDGET_KEYS)
+    preset = data.get("preset", "default")
+    if preset not in PRESETS:
+        raise _fail(path, f"preset = {preset!r}: expected one of {PRESETS}")
+
+    raw = _check_keys(path, "[configurations]", data.get("configurations", {}), set(data.get("configurations", {})))
+    if not raw:
+        raise _fail(path, "has no [configurations.NAME] tables")
+    configurations = []
+    for name, table in raw.items():
+        table = _check_keys(path, f"[configurations.{name}]", table, _CONFIGURATION_KEYS)
+        same_as = table.get("same_as")
+        if same_as is not None and (same_as not in raw or same_as == name or raw[same_as].get("same_as")):
+            raise _fail(path, f"[configurations.{name}] same_as = {same_as!r}: expected another configuration "
+                              f"that is not itself an alias")
+        if same_as is not None and "settings" in table:
+            raise _fail(path, f"[configurations.{name}]: an alias (same_as) has no settings of its own")
+        paper = table.get("paper_disc_reward", {})
+        if not isinstance(paper, dict) or not all(isinstance(v, (int, float)) for v in paper.values()):
+            raise _fail(path, f"[configurations.{name}] paper_disc_reward = {paper!r}: expected motion = number")
+        configurations.append(Configuration(name, str(table.get("description", "")),
+                                            _settings(path, f"[configurations.{name}] settings",
+                                                      table.get("settings", {})),
+                                            same_as, {k: float(v) for k, v in paper.items()}))
+
+    chosen = _str_list(path, f"[budgets.{budget}] configurations",
+                       b.get("configurations", [c.name for c in configurations]))
+    missing = [c for c in chosen if c not in raw]
+    if missing:
+        raise _fail(path, f"[budgets.{budget}] configurations: no such configuration(s) {missing}")
+    selected = [c for c in configurations if c.name in chosen]
+    lacking = sorted({c.same_as for c in selected if c.same_as and c.same_as not in chosen})
+    if lacking:
+        raise _fail(path, f"[budgets.{budget}] configurations: an alias needs its target too: add {lacking}")
+    motions = _str_list(path, f"[budgets.{budget}] motions", b.get("motions", data.get("motions", ["walk"])))
+    seeds = _int_list(path, f"[budgets.{budget}] seeds", b.get("seeds", data.get("seeds", [0])))
+    iterations = b.get("iterations")
+    if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations < 1:
+        raise _fail(path, f"[budgets.{budget}] iterations = {iterations!r}: expected an integer >= 1")
+    episodes = b.get("eval_episodes", data.get("eval_episodes", 20))
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
+        raise _fail(path, f"eval_episodes = {episodes!r}: expected an integer >= 1")
+    judge = {**JUDGE_DEFAULTS, **_check_keys(path, "[judge]", data.get("judge", {}), set(JUDGE_DEFAULTS)),
+             **_check_keys(path, f"[budgets.{budget}] judge", b.get("judge", {}), set(JUDGE_DEFAULTS))}
+    budget_settings = _settings(path, f"[budgets.{budget}] settings", b.get("settings", {}))
+
+    runs = []
+    for c in selected:
+        if c.same_as:
+            continue
+        for motion in motions:
+            for seed in seeds:
+                name = f"{c.name}-{motion}-s{seed}"
+                try:
+                    config = preset_config(preset, motion=motion, iterations=iterations, seed=seed,
+                                           out=f"runs/{name}")
+                    config = config.with_settings(_as_setting_strings({**c.settings, **budget_settings}))
+                except ConfigError as exc:
+                    raise _fail(path, f"run {name}: {exc}") from None
+                runs.append(RunSpec(name, c.name, motion, seed, config))
+    return Grid(name=str(data.get("name", path.stem)), description=str(data.get("description", "")),
+                budget=budget, iterations=iterations, configurations=tuple(selected), motions=motions,
+                seeds=seeds, eval_episodes=episodes, judge=judge, runs=tuple(runs), source=data)

@@ -1,0 +1,260 @@
+"""An experiment's tables: per configuration and motion, the mean and 95 % confidence interval over seeds
+of each metric, the paper's numbers beside ours, and differences against the baseline
+(``results.csv``, ``results.md``)."""
+from __future__ import annotations
+
+import csv
+import io
+import math
+from typing import Any, Mapping, Sequence
+
+from learner.app.experiments.grid import Grid
+
+#: Two-sided 95 % Student t quantiles for 1 .. 30 degrees of freedom (beyond: 1.96).
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
+         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+         2.045, 2.042)
+
+#: (column, label, where in a run's result it is read).
+METRICS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("disc_reward", "discriminator reward (own)", ("eval", "disc_reward")),
+    ("judge_reward", "judge reward", ("judge", "reward")),
+    ("judge_agent_acc", "judge agent accuracy", ("judge", "agent_acc")),
+    ("pose_error", "pose error", ("eval", "pose_error")),
+    ("pose_error_position", "pose error: position", ("eval", "pose_error_position")),
+    ("pose_error_rotation", "pose error: rotation", ("eval", "pose_error_rotation")),
+    ("pose_error_joint", "pose error: joint angles", ("eval", "pose_error_joint")),
+    ("targets_per_episode", "targets per episode", ("eval", "targets_per_episode")),
+    ("no_fall_share", "episodes without a fall", ("eval", "no_fall_share")),
+    ("fall_rate", "fall rate", ("eval", "fall_rate")),
+    ("forward_speed", "forward speed (m/s)", ("eval", "forward_speed_mean")),
+    ("speed_ratio", "forward speed / clip's", ("eval", "speed_ratio")),
+    ("disc_agent_acc_last10", "disc agent accuracy, last 10 %", ("training", "disc_agent_acc_last10")),
+    ("env_steps", "env steps", ("training", "env_steps")),
+    ("train_seconds", "training seconds", ("training", "train_seconds")),
+)
+
+
+def t975(df: float) -> float:
+    if df < 1:
+        return math.nan
+    if df >= len(_T975):
+        return 1.96
+    lo = int(math.floor(df))
+    hi = min(lo + 1, len(_T975))
+    frac = df - lo
+    return _T975[lo - 1] + frac * (_T975[hi - 1] - _T975[lo - 1])
+
+
+def mean_ci(values: Sequence[float]) -> tuple[float, float, int]:
+    """(mean, half-width of the 95 % t interval, n); the half-width is NaN for fewer than 2 values."""
+    xs = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    n = len(xs)
+    if n == 0:
+        return math.nan, math.nan, 0
+    m = sum(xs) / n
+    if n < 2:
+        return m, math.nan, n
+    var = sum((x - m) ** 2 for x in xs) / (n - 1)
+    return m, t975(n - 1) * math.sqrt(var / n), n
+
+
+def welch_difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    """mean(a) - mean(b) and the half-width of its 95 % Welch interval (NaN with < 2 values a side)."""
+    ma, _, na = mean_ci(a)
+    mb, _, nb = mean_ci(b)
+    if na < 2 or nb < 2:
+        return ma - mb, math.nan
+    va = sum((x - ma) ** 2 for x in a) / (na - 1) / na
+    vb = sum((x - mb) ** 2 for x in b) / (nb - 1) / nb
+    se2 = va + vb
+    if se2 == 0:
+        return ma - mb, 0.0
+    df = se2 ** 2 / (va ** 2 / (na - 1) + vb ** 2 / (nb - 1))
+    return ma - mb, t975(df) * math.sqrt(se2)
+
+
+def metric_of(result: Mapping[str, Any], where: tuple[str, ...]) -> float | None:
+    value: Any = result
+    for key in where:
+        if not isinstance(value, Mapping) or key not in value:
+            return None
+        value = value[key]
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def table_rows(grid: Grid, results: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One row per configuration and motion (grid order): seeds planned and finished, the runs it comes
+    from, every metric's mean and CI half-width, and the paper's discriminator reward (None where it
+    reports none)."""
+    rows = []
+    for c in grid.configurations:
+        for motion in grid.motions:
+            specs = grid.runs_of(c.name, motion)
+            done = [results[s.name] for s in specs if s.name in results]
+            row: dict[str, Any] = {"configuration": c.name, "motion": motion, "same_as": c.same_as or "",
+                                   "seeds_planned": len(specs), "seeds_done": len(done),
+                                   "runs": " ".join(s.name for s in specs if s.name in results)}
+            for column, _, where in METRICS:
+                m, ci, _ = mean_ci([metric_of(r, where) for r in done])
+                row[column], row[f"{column}_ci95"] = m, ci
+            row["paper_disc_reward"] = c.paper_disc_reward.get(motion)
+            rows.append(row)
+    return rows
+
+
+def results_csv(rows: Sequence[Mapping[str, Any]]) -> str:
+    out = io.StringIO()
+    columns = list(rows[0]) if rows else ["configuration", "motion"]
+    writer = csv.DictWriter(out, columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: "" if v is None or (isinstance(v, float) and math.isnan(v)) else v for k, v in row.items()})
+    return out.getvalue()
+
+
+def _fmt(m: float | None, ci: float = math.nan, digits: int = 3) -> str:
+    if m is None or not math.isfinite(m):
+        return "-"
+    text = f"{m:.{digits}f}"
+    return text if not math.isfinite(ci) else f"{text} ± {ci:.{digits}f}"
+
+
+def differences(grid: Grid, results: Mapping[str, Mapping[str, Any]], baseline: str,
+                columns: Sequence[str]) -> list[dict[str, Any]]:
+    """Per configuration (not the baseline) and motion: mean difference to the baseline and its 95 %
+    Welch half-width, for ``columns``."""
+    where = {c: w for c, _, w in METRICS}
+    out = []
+    names = [c.name for c in grid.configurations]
+    if baseline not in names:
+        return out
+    for c in grid.configurations:
+        if c.name == baseline:
+            continue
+        for motion in grid.motions:
+            mine = [results[s.name] for s in grid.runs_of(c.name, motion) if s.name in results]
+            base = [results[s.name] for s in grid.runs_of(baseline, motion) if s.name in results]
+            row = {"configuration": c.name, "motion": motion}
+            for col in columns:
+                a = [v for v in (metric_of(r, where[col]) for r in mine) if v is not None]
+                b = [v for v in (metric_of(r, where[col]) for r in base) if v is not None]
+                row[col] = welch_difference(a, b) if a and b else (math.nan, math.nan)
+            out.append(row)
+    return out
+
+
+#: The curve columns two runs must share, step for step, to count as the same training.
+SAME_TRAINING_KEYS = ("disc_loss", "task_reward_mean", "style_reward_mean", "episode_length_mean", "w_task")
+
+
+def identical_configurations(grid: Grid, curves: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[tuple[str, str, str]]:
+    """(configuration, other, motion) where every seed of the two trained step for step the same
+    (the applied weights, losses and rewards of each step equal), though their configs differ."""
+    found = []
+    trained = [c for c in grid.configurations if not c.same_as]
+    for i, a in enumerate(trained):
+        for b in trained[i + 1:]:
+            for motion in grid.motions:
+                pairs = list(zip(grid.runs_of(a.name, motion), grid.runs_of(b.name, motion)))
+                if pairs and all(x.name in curves and y.name in curves and len(curves[x.name]) > 0
+                                 and [[r.get(k) for k in SAME_TRAINING_KEYS] for r in curves[x.name]]
+                                 == [[r.get(k) for k in SAME_TRAINING_KEYS] for r in curves[y.name]]
+                                 for x, y in pairs):
+                    found.append((b.name, a.name, motion))
+    return found
+
+
+def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Mapping[str, Mapping[str, Any]],
+                     meta: Mapping[str, Any], judge: Mapping[str, Any] | None,
+                     identical: Sequence[tuple[str, str, str]] = ()) -> str:
+    """``results.md``: how it was made, what the numbers mean, the table, differences to the baseline,
+    and every run."""
+    done, planned = len(results), len(grid.runs)
+    lines = [f"# Experiment `{grid.name}`, budget `{grid.budget}`", "",
+             grid.description, "",
+             f"- command: `{meta.get('command', '?')}`",
+             f"- code: commit `{meta.get('commit', '?')}`" + (" (with uncommitted changes)" if meta.get("dirty") else ""),
+             f"- runs: {done} of {planned} finished" + ("" if done == planned else " (the table covers the finished ones)"),
+             f"- budget `{grid.budget}`: {grid.iterations} learner steps per run; seeds {list(grid.seeds)}; "
+             f"motions {list(grid.motions)}; evaluation: {grid.eval_episodes} episodes per run, deterministic "
+             f"policy, half from clip frames, half from the default pose", ""]
+    for c in grid.configurations:
+        lines.append(f"- `{c.name}`: {c.description}" + (f" (the same runs as `{c.same_as}`)" if c.same_as else ""))
+    lines += ["", "## What the numbers are", "",
+              "- **discriminator reward (own)**: the mean per-step LSGAN style reward `max(0, 1 - 0.25 (d - 1)^2)` "
+              "(in [0, 1]; 1 = scored exactly like the clip) that the run's own final discriminator gives its "
+              "evaluation episodes. Each run's discriminator was trained against its own policy, so this number "
+              "is not comparable across runs on its own.",
+              "- **judge reward / judge agent accuracy**: one judge discriminator per motion, trained after the "
+              "grid on the reference clip against rollouts pooled from every run's final policy (deterministic "
+              "actions), then scoring each run's own held-out rollouts with the same LSGAN reward; the accuracy "
+              "is the share of a run's samples the judge tells from the clip (0.5 = indistinguishable at chance).",
+              "- **pose error**: `0.1 position + 0.2 rotation + 0.7 joint angles` against the nearest clip frame "
+              "(motions/pose_error.py), mean over every evaluation step.",
+              "- **task completion**: targets reached per episode, and the share of episodes that end without a fall.",
+              "- **± values**: half-width of the 95 % Student t interval over seeds (none with one seed).",
+              "- **paper**: the seed paper's reported discriminator reward. It does not say its form or scale; "
+              "its values exceed 1, so they are not on the LSGAN [0, 1] scale above and only their direction "
+              "(phased above baseline) can be compared. Its phased run's weights never moved from 0.5 / 0.5 "
+              "(`run3-observe` reproduces that), so its numbers stand beside both `run3` and `run3-observe`.",
+              "", "## Results (mean ± 95 % CI over seeds)", ""]
+    head = ("| configuration | motion | seeds | disc reward (own) | judge reward | judge agent acc | pose error | "
+            "position / rotation / joints | targets per episode | no-fall share | forward speed (m/s) | "
+            "disc agent acc, last 10 % | paper disc reward |")
+    lines += [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        parts = " / ".join(_fmt(r[k]) for k in ("pose_error_position", "pose_error_rotation", "pose_error_joint"))
+        lines.append(f"| {r['configuration']} | {r['motion']} | {r['seeds_done']}/{r['seeds_planned']} | "
+                     f"{_fmt(r['disc_reward'], r['disc_reward_ci95'])} | {_fmt(r['judge_reward'], r['judge_reward_ci95'])} | "
+                     f"{_fmt(r['judge_agent_acc'], r['judge_agent_acc_ci95'])} | {_fmt(r['pose_error'], r['pose_error_ci95'])} | "
+                     f"{parts} | {_fmt(r['targets_per_episode'], r['targets_per_episode_ci95'], 2)} | "
+                     f"{_fmt(r['no_fall_share'], r['no_fall_share_ci95'], 2)} | "
+                     f"{_fmt(r['forward_speed'], r['forward_speed_ci95'], 2)} | "
+                     f"{_fmt(r['disc_agent_acc_last10'], r['disc_agent_acc_last10_ci95'])} | "
+                     f"{_fmt(r['paper_disc_reward'], digits=2)} |")
+    if identical:
+        lines += ["", "Step for step the same training (every seed's applied weights, losses and rewards equal at "
+                      "every learner step, though the configs differ):"]
+        lines += [f"- `{a}` and `{b}` on {motion}" for a, b, motion in identical]
+    diff_cols = ("disc_reward", "judge_reward", "pose_error", "targets_per_episode")
+    diffs = differences(grid, results, "baseline", diff_cols)
+    if diffs:
+        lines += ["", "## Against the baseline (difference of means, ± 95 % Welch interval)", "",
+                  "An interval that contains 0 means these seeds cannot tell the configuration from the baseline.", "",
+                  "| configuration | motion | " + " | ".join(diff_cols) + " |",
+                  "|---|---|" + "---|" * len(diff_cols)]
+        for d in diffs:
+            cells = []
+            for col in diff_cols:
+                m, ci = d[col]
+                cells.append("-" if not math.isfinite(m) else (f"{m:+.3f}" + (f" ± {ci:.3f}" if math.isfinite(ci) else "")))
+            lines.append(f"| {d['configuration']} | {d['motion']} | " + " | ".join(cells) + " |")
+    lines += ["", "## Runs", "",
+              "| run | env steps | training s | env steps/s | disc reward | judge reward | pose error | targets | "
+              "fall rate | final w_task / w_style (applied; scheduled) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for spec in grid.runs:
+        r = results.get(spec.name)
+        if r is None:
+            lines.append(f"| {spec.name} | not finished | | | | | | | | |")
+            continue
+        t, e, w = r["training"], r["eval"], r["training"]["final_weights"]
+        judge_reward = (r.get("judge") or {}).get("reward")
+        sched = (f"{w.get('w_task_scheduled'):.3f} / {w.get('w_style_scheduled'):.3f}"
+                 if w.get("w_task_scheduled") is not None else "-")
+        lines.append(f"| {spec.name} | {t['env_steps']:,} | {t['train_seconds']:.0f} | {t['env_steps_per_s'] or 0:.0f} | "
+                     f"{_fmt(e.get('disc_reward'))} | {_fmt(judge_reward)} | {_fmt(e.get('pose_error'))} | "
+                     f"{_fmt(e.get('targets_per_episode'), digits=2)} | {_fmt(e.get('fall_rate'), digits=2)} | "
+                     f"{w.get('w_task'):.3f} / {w.get('w_style'):.3f}; {sched} |")
+    if judge:
+        lines += ["", "## The judge", ""]
+        for motion, j in judge.items():
+            d = j["demo"]
+            lines.append(f"- {motion}: trained on {j['samples']['pooled_agent']:,} pooled agent samples from "
+                         f"{len(j['runs'])} runs and as many clip samples; on held-out clip samples it gives reward "
+                         f"{d['reward']:.3f} (demo accuracy {d['demo_acc']:.3f}); each run scored on "
+                         f"{j['samples']['per_run_scored']:,} samples of fresh rollouts.")
+    lines += ["", "Figures: `figure1.png` (discriminator loss over training with the 20 % / 30 % boundaries, "
+              "final discriminator rewards per motion and configuration, weighted pose errors) and `weights.png` "
+              "(applied and scheduled weights over training per configuration).", ""]
+    return "\n".join(lines)
