@@ -26,6 +26,12 @@ MAX_SEED = 2**32 - 1
 NECK = ("neck_x", "neck_y", "neck_z")
 
 
+#: Run fields that say where a run is hosted and watched and how it handles failures, not what it
+#: computes: a resumed run, an evaluated or exported one and an experiment's run folder may differ in them.
+HOSTING_FIELDS = ("out", "address", "metrics_port", "status_every", "connect_timeout", "device",
+                  "actor_start_timeout", "max_actor_restarts", "actor_restart_window")
+
+
 class ConfigError(ValueError):
     """A configuration value is invalid; the message names the field."""
 

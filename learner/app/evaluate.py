@@ -14,7 +14,7 @@ from actors.env_config import EnvConfig
 from nets.networks import ActorCritic, Discriminator
 from nets.normalizer import RunningNormalizer
 from learner.app.checkpoint import CheckpointError, load_latest_checkpoint
-from learner.app.config import ConfigError, NetworkConfig, TrainConfig, differing_fields
+from learner.app.config import HOSTING_FIELDS, ConfigError, NetworkConfig, TrainConfig, differing_fields
 from learner.app.files import write_json_atomic
 from motions.errors import MotionError
 from motions.pose_error import PoseErrorMetric
@@ -22,10 +22,6 @@ from motions.rotations import heading_angle
 
 EVAL_FILE = "eval.json"
 START_MODES = ("alternate", "env")
-#: Run fields that say where and how a run was watched: a resumed or exported run's config.json may
-#: differ from its checkpoint's in these and still describe the same policy.
-# Run fields that say where and how a run was watched or hosted, which `--resume` may change.
-_WATCH_FIELDS = ("out", "address", "metrics_port", "status_every", "connect_timeout", "device")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -113,7 +109,7 @@ def check_config_matches_checkpoint(config: TrainConfig, saved: Any, config_path
         trained = TrainConfig.from_dict(saved)
     except ConfigError as exc:
         raise CheckpointError(f"{checkpoint}: the configuration saved in the checkpoint is invalid: {exc}") from exc
-    changed = differing_fields(trained, config, ignore_run=_WATCH_FIELDS)
+    changed = differing_fields(trained, config, ignore_run=HOSTING_FIELDS)
     if changed:
         raise CheckpointError(f"{config_path} differs from the configuration {checkpoint.name} was trained with "
                               f"in {', '.join(changed)} (the policy is scored under the settings it was trained "

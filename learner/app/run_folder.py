@@ -7,13 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from learner.app.checkpoint import CheckpointError, load_latest_checkpoint, remove_partial_checkpoints
-from learner.app.config import TrainConfig, differing_fields
+from learner.app.config import HOSTING_FIELDS, TrainConfig, differing_fields
 from learner.app.files import write_atomic
 from learner.app.monitoring import read_metrics
-
-# Run settings that may differ between a run and its resumption (where and how it is watched).
-_RESUMABLE_RUN_FIELDS = ("address", "metrics_port", "status_every", "out", "connect_timeout",
-                         "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "device")
 
 
 def read_resume_state(run_dir: Path, config: TrainConfig) -> dict[str, Any]:
@@ -47,7 +43,7 @@ def write_endpoints(run_dir: Path, endpoints: dict[str, str]) -> None:
 
 def check_same_run(saved: TrainConfig, current: TrainConfig, run_dir: Path) -> None:
     """CheckpointError naming the differing fields unless ``current`` computes what ``saved`` did."""
-    diff = differing_fields(saved, current, ignore_run=_RESUMABLE_RUN_FIELDS)
+    diff = differing_fields(saved, current, ignore_run=HOSTING_FIELDS)
     if diff:
         raise CheckpointError(f"{run_dir}: --resume with a configuration that differs from the checkpoint's "
                               f"in {diff}")

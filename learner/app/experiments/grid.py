@@ -128,6 +128,8 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
     if budget not in BUDGETS:
         raise ConfigError(f"--budget {budget!r}: expected one of {', '.join(BUDGETS)}")
     budgets = _check_keys(path, "[budgets]", data.get("budgets", {}), set(BUDGETS))
+    for name, table in budgets.items():
+        _check_keys(path, f"[budgets.{name}]", table, _BUDGET_KEYS)
     if budget not in budgets:
         raise _fail(path, f"has no [budgets.{budget}] table (it has: {', '.join(budgets) or 'none'})")
     b = _check_keys(path, f"[budgets.{budget}]", budgets[budget], _BUDGET_KEYS)

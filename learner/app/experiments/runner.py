@@ -13,7 +13,7 @@ from typing import Any, Callable
 import ray
 
 from actors.ray_setup import ClusterUnreachable, start_ray
-from learner.app.config import ConfigError, TrainConfig, differing_fields
+from learner.app.config import HOSTING_FIELDS, ConfigError, TrainConfig, differing_fields
 from learner.app.experiments.figures import figure1, weights_figure
 from learner.app.experiments.grid import Grid, RunSpec, load_grid, read_grid_file
 from learner.app.experiments.judge import judge_motion
@@ -24,8 +24,6 @@ from learner.app.files import write_atomic, write_json_atomic
 
 EXPERIMENT_FILE = "experiment.json"
 JUDGE_FILE = "judge.json"
-#: Run fields that say where a run lives and how it is watched, not what it computes.
-_WHERE_FIELDS = ("out", "address", "metrics_port", "status_every", "connect_timeout", "device")
 
 
 def run_dir_of(out: Path, spec: RunSpec) -> Path:
@@ -43,7 +41,7 @@ def check_existing_runs(out: Path, grid: Grid) -> None:
         saved = run_dir_of(out, spec) / "config.json"
         if not saved.is_file():
             continue
-        diff = differing_fields(TrainConfig.load(saved), spec_config(out, spec), ignore_run=_WHERE_FIELDS)
+        diff = differing_fields(TrainConfig.load(saved), spec_config(out, spec), ignore_run=HOSTING_FIELDS)
         if diff:
             raise ConfigError(f"{saved.parent} holds a run with other settings than the grid gives it "
                               f"({', '.join(diff)}): remove that folder or choose another --out")
