@@ -24,6 +24,22 @@ def ray_system_config() -> dict[str, Any]:
     return {"max_direct_call_object_size": 8 * 1024 * 1024}
 
 
+def find_auto_address() -> str:
+    """The HOST:PORT ``ray.init(address="auto")`` would join (``RAY_ADDRESS``, else the cluster
+    ``ray start`` recorded, else a running Ray found on this machine); ClusterUnreachable if none.
+    Resolved here so that the address can be checked within the connect timeout like a given one."""
+    from ray._private.services import canonicalize_bootstrap_address
+
+    try:
+        found = canonicalize_bootstrap_address("auto")
+    except (ConnectionError, ValueError) as exc:
+        raise ClusterUnreachable(f"--address auto: no running Ray cluster found on this machine ({exc}); "
+                                 f"start one with `ray start --head` or give HOST:PORT") from None
+    if not found:
+        raise ClusterUnreachable("--address auto: no running Ray cluster found on this machine")
+    return found
+
+
 def check_reachable(address: str, timeout: float) -> None:
     """Raise :class:`ClusterUnreachable` unless ``HOST:PORT`` accepts a TCP connection within ``timeout``
     seconds (retried: a head that is starting may not listen yet). Ray itself retries an unreachable
@@ -62,9 +78,14 @@ def start_ray(address: str | None = None, num_cpus: int = 2, log_to_driver: bool
     if ray.is_initialized():
         return False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if address and address != "auto":
+    if address == "auto":
+        address = find_auto_address()
+        try:
+            check_reachable(address, connect_timeout)
+        except ClusterUnreachable as exc:
+            raise ClusterUnreachable(f"--address auto found {address}, which does not answer: {exc}") from None
+    elif address:
         check_reachable(address, connect_timeout)
-    if address:
         ray.init(address=address, log_to_driver=log_to_driver, namespace=namespace)
     else:
         with _loopback_node_address():

@@ -201,3 +201,22 @@ def test_a_balancer_restart_that_fails_is_tried_again(ray_local, tmp_path):
     assert len(starts) >= 2 and trainer.balancer.restarts >= 2
     assert summary["steps"] == 5
     assert stats["reports_accepted"] == 5 and stats["transitions_reported"] == summary["env_steps"]
+
+
+def test_an_actor_that_dies_while_starting_is_one_clear_error(ray_local, tmp_path, monkeypatch):
+    import pytest
+
+    from learner.app import trainer as trainer_module
+    from learner.app.config import ConfigError
+
+    class _WorkerThatCannotStart:  # defined here, so that Ray ships it by value to the worker
+        def __init__(self, **kwargs):
+            raise RuntimeError("no MuJoCo on this node (simulated)")
+
+        def placement(self):  # never reached: the constructor fails
+            return {}
+
+    monkeypatch.setattr(trainer_module, "RolloutActor", ray.remote(num_cpus=1, max_restarts=0)(_WorkerThatCannotStart))
+    cfg = preset_config("default", iterations=2, actors=1, envs_per_actor=4, horizon=16, out=str(tmp_path / "run"))
+    with pytest.raises(ConfigError, match=r"died while starting: .*no MuJoCo on this node \(simulated\)"):
+        Trainer(cfg, tmp_path / "run", quiet=True)

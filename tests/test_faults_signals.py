@@ -2,6 +2,7 @@
 unreachable --address fails within --connect-timeout with one line, exit 2, before writing anything."""
 import os
 import signal
+import re
 import subprocess
 import sys
 import time
@@ -55,6 +56,21 @@ def test_unreachable_address_fails_within_the_connect_timeout_writing_nothing(tm
     assert not out.exists()  # no config.json, nothing
     assert seconds < 3 + 20  # the timeout plus the command's start (imports), far from Ray's own retries
     print(f"\n--address {address} --connect-timeout 3: exit 2 after {seconds:.1f} s: {lines[0]}")
+
+
+def test_address_auto_that_finds_an_unreachable_cluster_fails_within_the_connect_timeout(tmp_path):
+    out = tmp_path / "run"
+    started = time.monotonic()
+    proc = subprocess.run([str(BIN / "phased-amp"), "train", "--address", "auto", "--connect-timeout", "3",
+                           "--iterations", "2", "--out", str(out)], capture_output=True, text=True, timeout=120,
+                          env={**ENV, "RAY_ADDRESS": "127.0.0.1:1"})  # what `auto` reads first
+    seconds = time.monotonic() - started
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    # Ray's resolution turns 127.0.0.1 into this machine's address; the port stays
+    assert lines == [lines[0]] and re.match(r"phased-amp train: --address auto found \S+:1, which does not answer",
+                                            lines[0]), lines
+    assert not out.exists() and seconds < 3 + 20
 
 
 def test_connect_timeout_is_validated(tmp_path):

@@ -146,6 +146,8 @@ class Trainer:
         except ray.exceptions.GetTimeoutError:
             raise ActorFailure(f"actor(s) {indices} not placed within {timeout:g} s (run.actor_start_timeout): "
                                f"no free CPU for them in the cluster?") from None
+        except ray.exceptions.RayActorError as exc:  # died while starting: its constructor failed, or its node
+            raise ActorFailure(f"a rollout actor died while starting: {_actor_death_reason(exc)}") from None
 
     def actor_pids(self) -> list[int]:
         return [p["pid"] for p in self.actor_placements]
@@ -402,6 +404,14 @@ def _deferred_stop_signals():
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def _actor_death_reason(exc: Exception) -> str:
+    """The last line of what killed an actor (its constructor's exception where there was one)."""
+    cause = getattr(exc, "cause", None)
+    text = str(cause if cause is not None else exc).strip()
+    lines = [line for line in text.splitlines() if line.strip()]
+    return lines[-1].strip() if lines else type(exc).__name__
 
 
 def _node_name(placement: dict) -> str:

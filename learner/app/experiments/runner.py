@@ -78,22 +78,28 @@ def _last_step(run_dir: Path) -> int:
     return 0
 
 
+def result_was_resumed(run_dir: Path) -> bool:
+    return bool((read_result(run_dir) or {}).get("resumed"))
+
+
 def _duration(seconds: float) -> str:
     seconds = max(0, int(seconds))
     h, m = divmod(seconds // 60, 60)
     return f"{h} h {m:02d} min" if h else f"{m} min {seconds % 60:02d} s" if m < 10 else f"{m} min"
 
 
-def progress_line(grid: Grid, out: Path, done: int, running: dict[str, float], left: int, started: float,
-                  per_run_seconds: list[float], parallel: int) -> str:
-    """``N/M done, R running (name step/total ...), L left; elapsed, estimate``."""
+def progress_line(grid: Grid, out: Path, done: int, running: dict[str, tuple[float, float]], left: int,
+                  started: float, per_run_seconds: list[float], parallel: int) -> str:
+    """``N/M done, R running (name share ...), L left; elapsed, estimate``. ``running``: name -> (start
+    time, share of its steps done when it started: a resumed run's head start)."""
     now = time.time()
     fractions = {name: _last_step(Path(out) / "runs" / name) / grid.iterations for name in running}
     estimate = None
     if per_run_seconds:
         estimate = sum(per_run_seconds) / len(per_run_seconds)
-    else:
-        rates = [(now - t0) / f for name, t0 in running.items() if (f := fractions[name]) > 0.02]
+    else:  # from the running runs' pace in this call (a whole run's seconds)
+        rates = [(now - t0) / (fractions[name] - f0) for name, (t0, f0) in running.items()
+                 if fractions[name] - f0 > 0.02]
         estimate = sum(rates) / len(rates) if rates else None
     text = f"experiment {grid.name}/{grid.budget}: {done}/{len(grid.runs)} done, {len(running)} running"
     if running:
@@ -223,14 +229,15 @@ def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int,
                 ref = train_and_evaluate_task.remote(spec_config(out, spec).to_dict(),
                                                      str(run_dir_of(out, spec).resolve()), identity,
                                                      grid.eval_episodes)
-                running[ref] = (spec, time.time())
+                running[ref] = (spec, time.time(), _last_step(run_dir_of(out, spec)) / grid.iterations)
             ready, _ = ray.wait(list(running), num_returns=1, timeout=min(progress_every, 10.0))
             for ref in ready:
-                spec, t0 = running.pop(ref)
+                spec, t0, _ = running.pop(ref)
                 try:
                     ray.get(ref)
                     done += 1
-                    durations.append(time.time() - t0)
+                    if not result_was_resumed(run_dir_of(out, spec)):  # a resumed run's time is part of one
+                        durations.append(time.time() - t0)
                     log(f"finished {spec.name} in {_duration(time.time() - t0)}")
                 except (ray.exceptions.RayError, RunFailed) as exc:
                     cause = getattr(exc, "cause", None) or exc
@@ -238,7 +245,7 @@ def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int,
                     log(f"run {spec.name} failed: {failures[-1]} (its checkpoints stay; the next call resumes it)")
             if ready or time.time() - last_line >= progress_every:
                 last_line = time.time()
-                log(progress_line(grid, out, done, {s.name: t0 for s, t0 in running.values()}, len(queue),
+                log(progress_line(grid, out, done, {s.name: (t0, f0) for s, t0, f0 in running.values()}, len(queue),
                                   started, durations, parallel))
     except KeyboardInterrupt:
         log(f"interrupted: asking {len(running)} running run(s) to checkpoint and stop; "
