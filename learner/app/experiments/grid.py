@@ -178,12 +178,13 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
              **_check_keys(path, f"[budgets.{budget}] judge", b.get("judge", {}), set(JUDGE_DEFAULTS))}
     budget_settings = _settings(path, f"[budgets.{budget}] settings", b.get("settings", {}))
 
+    # Seed-major order: an interrupted grid has compared every configuration on the first seeds.
     runs = []
-    for c in selected:
-        if c.same_as:
-            continue
-        for motion in motions:
-            for seed in seeds:
+    for seed in seeds:
+        for c in selected:
+            if c.same_as:
+                continue
+            for motion in motions:
                 name = f"{c.name}-{motion}-s{seed}"
                 try:
                     config = preset_config(preset, motion=motion, iterations=iterations, seed=seed,
