@@ -102,28 +102,26 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except (ConfigError, CheckpointError) as exc:
         print(f"phased-amp train: {exc}", file=sys.stderr)
         return 2
-    from learner.app.plots import plot_curves
-    from learner.app.trainer import Trainer
+    from learner.app.training import run_training
 
     try:
-        trainer = Trainer(config, run_dir, resume=args.resume)
+        if _learner_placement(config) == "cluster":
+            from learner.app.learner_placement import run_on_cluster
+
+            summary = run_on_cluster(config, run_dir, args.resume, _cluster_gpus())
+        else:
+            summary = run_training(config, run_dir, args.resume)
     except (CheckpointError, ConfigError, OSError) as exc:
         print(f"phased-amp train: {write_error_line(exc, run_dir) if isinstance(exc, OSError) else exc}",
               file=sys.stderr)
         return 2
-    print(f"run folder {run_dir}  ({config.run.actors} actors x {config.run.envs_per_actor} envs, "
-          f"{config.run.iterations} steps, schedule {config.balancer.schedule}, preset {config.preset}, "
-          f"learner on {trainer.device})")
-    if trainer.endpoints.get("learner_metrics"):
-        print(f"metrics: learner http://{trainer.endpoints['learner_metrics']}/metrics, "
-              f"balancer http://{trainer.endpoints['balancer_metrics']}/metrics")
-    try:
-        summary = trainer.train()  # Ctrl-C finishes the current step and checkpoints (see Trainer.train)
-    except OSError as exc:  # a full disk or a folder gone read-only: the last checkpoint is intact
-        print(f"phased-amp train: {write_error_line(exc, run_dir)}", file=sys.stderr)
-        return 2
-    finally:
-        trainer.close()
+    except Exception as exc:  # the cluster-placed learner's error, as Ray returns it
+        cause = getattr(exc, "cause", None)
+        if isinstance(cause, (CheckpointError, ConfigError, OSError)):
+            print(f"phased-amp train: {write_error_line(cause, run_dir) if isinstance(cause, OSError) else cause}",
+                  file=sys.stderr)
+            return 2
+        raise
     if summary["gave_up"]:
         print(f"phased-amp train: {summary['gave_up']}; continue with `phased-amp train --resume --out {run_dir}`",
               file=sys.stderr)
@@ -132,11 +130,34 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"interrupted after step {summary['steps']}: checkpoint written; continue with "
               f"`phased-amp train --resume --out {run_dir}`", file=sys.stderr)
         return 128 + summary["signal"]  # the shell's status for a process ended by that signal
-    png = plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png", total_steps=config.run.iterations,
-                      warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
     print(f"done: {summary['steps']} steps, {summary['env_steps']:,} env steps in {summary['wall_seconds']:.0f} s; "
-          f"curves {png}, metrics {run_dir / 'metrics.jsonl'}")
+          f"curves {summary['curves']}, metrics {run_dir / 'metrics.jsonl'}")
     return 0
+
+
+def _learner_placement(config) -> str:
+    """Where the learner runs (learner.app.learner_placement); Ray is started here only when that needs
+    the cluster's resources (an --address, or placement ``cluster``)."""
+    rc = config.run
+    if rc.learner_placement == "driver" or (rc.learner_placement == "auto" and rc.address is None):
+        return "driver"
+    import torch
+
+    from actors.ray_setup import ClusterUnreachable, start_ray
+    from learner.app.config import ConfigError
+    from learner.app.learner_placement import choose_placement
+
+    try:
+        start_ray(rc.address, num_cpus=max(2, rc.actors), log_to_driver=True, connect_timeout=rc.connect_timeout)
+    except ClusterUnreachable as exc:
+        raise ConfigError(str(exc)) from None
+    return choose_placement(config, torch.cuda.is_available(), _cluster_gpus())
+
+
+def _cluster_gpus() -> float:
+    import ray
+
+    return float(ray.cluster_resources().get("GPU", 0)) if ray.is_initialized() else 0.0
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:

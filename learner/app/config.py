@@ -29,7 +29,7 @@ NECK = ("neck_x", "neck_y", "neck_z")
 #: Run fields that say where a run is hosted and watched and how it handles failures, not what it
 #: computes: a resumed run, an evaluated or exported one and an experiment's run folder may differ in them.
 HOSTING_FIELDS = ("out", "address", "metrics_port", "status_every", "connect_timeout", "device",
-                  "actor_start_timeout", "max_actor_restarts", "actor_restart_window")
+                  "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "learner_placement")
 
 
 class ConfigError(ValueError):
@@ -107,6 +107,9 @@ class RunConfig:
     actor_start_timeout: float = 120.0
     # The learner's networks: auto (CUDA where this process sees one), cpu, cuda or cuda:N. Actors stay on CPUs.
     device: str = "auto"
+    # Where the learner runs: auto (as a Ray task on a GPU node when the learner wants CUDA and this
+    # process has none, else here), driver (here) or cluster (a Ray task wherever Ray places it).
+    learner_placement: str = "auto"
 
     def __post_init__(self):
         for name in ("iterations", "actors", "envs_per_actor", "horizon", "checkpoint_every",
@@ -123,6 +126,8 @@ class RunConfig:
                 raise ConfigError(f"run.{name} = {v!r}: expected a number of seconds > 0")
         if not isinstance(self.device, str) or not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):
             raise ConfigError(f"run.device = {self.device!r}: expected auto, cpu, cuda or cuda:N")
+        if self.learner_placement not in ("auto", "driver", "cluster"):
+            raise ConfigError(f"run.learner_placement = {self.learner_placement!r}: expected auto, driver or cluster")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"run.seed = {self.seed!r}: expected an integer 0 .. {MAX_SEED}")
         if not isinstance(self.motion, str) or not self.motion:

@@ -1,0 +1,73 @@
+"""Where the learner runs: in the `phased-amp train` process, or as a Ray task the cluster places (on a GPU
+node when this one has none). Here the cluster-placed learner runs on the CPU, as a task of a real local Ray."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from learner.app.config import ConfigError, preset_config
+from learner.app.learner_placement import choose_placement, learner_task_options
+from learner.app.monitoring import read_metrics
+
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "PYTHONWARNINGS": "ignore"}
+#: Metrics that measure time or where the step ran, not what it computed.
+TIMING = ("env_steps_per_s", "iteration_seconds", "sample_seconds", "learner_seconds", "physics_seconds",
+          "actor_nodes")
+
+
+def _config(**run):
+    return preset_config("default", **run)
+
+
+@pytest.mark.parametrize("placement, device, local_cuda, gpus, expected", [
+    ("auto", "auto", False, 0, "driver"),     # this machine: no GPU anywhere
+    ("auto", "auto", False, 2, "cluster"),    # a CPU driver joining a cluster with GPUs
+    ("auto", "auto", True, 2, "driver"),      # the driver has CUDA itself
+    ("auto", "cuda", False, 1, "cluster"),
+    ("auto", "cpu", False, 4, "driver"),      # a CPU learner stays here
+    ("cluster", "cpu", False, 0, "cluster"),
+    ("driver", "cuda", False, 4, "driver"),
+])
+def test_choose_placement(placement, device, local_cuda, gpus, expected):
+    config = _config(learner_placement=placement, device=device)
+    assert choose_placement(config, local_cuda, gpus) == expected
+
+
+def test_the_learner_task_asks_for_a_gpu_only_when_it_will_use_one():
+    assert learner_task_options(_config(device="cuda"), 1)["num_gpus"] == 1
+    assert learner_task_options(_config(device="auto"), 2)["num_gpus"] == 1
+    assert learner_task_options(_config(device="cpu"), 2)["num_gpus"] == 0
+    assert all(learner_task_options(_config(device=d), 1)["num_cpus"] == 0 for d in ("cpu", "cuda"))
+
+
+def test_bad_placement_refused():
+    with pytest.raises(ConfigError, match="learner_placement"):
+        _config(learner_placement="gpu")
+
+
+def _train(out: Path, placement: str) -> subprocess.Popen:
+    proc = subprocess.Popen([str(BIN / "phased-amp"), "train", "--iterations", "4", "--envs-per-actor", "4",
+                             "--horizon", "16", "--seed", "3", "--set", "ppo.minibatch_size=64",
+                             "--set", "amp.disc_minibatch_size=64", "--set", f"run.learner_placement={placement}",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+    proc.output = proc.communicate(timeout=300)[0]
+    return proc
+
+
+def test_a_cluster_placed_learner_trains_exactly_as_one_in_the_driver(tmp_path):
+    here, there = _train(tmp_path / "driver", "driver"), _train(tmp_path / "cluster", "cluster")
+    assert here.returncode == 0, here.output[-3000:]
+    assert there.returncode == 0, there.output[-3000:]
+    assert "learner placed by Ray (no GPU)" in there.output
+    summary_here = json.loads((tmp_path / "driver" / "summary.json").read_text())
+    summary_there = json.loads((tmp_path / "cluster" / "summary.json").read_text())
+    assert summary_here["learner_pid"] == here.pid  # the train process itself
+    assert summary_there["learner_pid"] != there.pid  # a Ray worker
+    strip = lambda records: [{k: v for k, v in r.items() if k not in TIMING} for r in records]  # noqa: E731
+    a = strip(read_metrics(tmp_path / "driver" / "metrics.jsonl"))
+    b = strip(read_metrics(tmp_path / "cluster" / "metrics.jsonl"))
+    assert len(a) == 4 and a == b
