@@ -42,9 +42,9 @@ class BalancerClient:
         self.restarts = 0
         self.handle = self._start()
 
-    def _start(self):
+    def _start(self, beside_caller: bool = True):
         return start_balancer(self._config, name=self.name, namespace=self.namespace,
-                              metrics_port=self._metrics_port, state=self._state)
+                              metrics_port=self._metrics_port, state=self._state, beside_caller=beside_caller)
 
     def _call(self, method: str, *args) -> Any:
         try:
@@ -61,7 +61,8 @@ class BalancerClient:
             ray.kill(self.handle)
         except Exception:  # already gone
             pass
-        self.handle = self._start()
+        # Wherever Ray places it: the caller's node may be the one that was just lost (Ray notices late).
+        self.handle = self._start(beside_caller=False)
         if self._on_restart is not None:
             self._on_restart()
         # One caller's tasks run in submission order, so the journal is applied as it was told.

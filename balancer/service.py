@@ -397,11 +397,11 @@ def start_balancer(config: BalancerConfig | Mapping[str, Any] | None = None, nam
                    namespace: str | None = None, metrics_port: int | None = None,
                    state: Mapping[str, Any] | None = None, detached: bool = False, *,
                    metrics_host: str = "127.0.0.1", max_version_lag: int | None = None,
-                   max_restarts: int = 0, wait: bool = True):
+                   max_restarts: int = 0, wait: bool = True, beside_caller: bool = True):
     """Create the named balancer actor and return its handle. It reserves no CPU slot
-    (``num_cpus=0``): it is mostly idle. It is placed on the caller's node where that node is alive
-    (soft node affinity): the learner's node, so that a lost worker node does not take it along and its
-    metrics endpoint on ``metrics_host`` sits beside the learner's.
+    (``num_cpus=0``): it is mostly idle. With ``beside_caller`` (default) it is placed on the caller's
+    node while that node is alive (soft node affinity): the learner's node, so that a lost worker node
+    does not take it along and its metrics endpoint on ``metrics_host`` sits beside the learner's.
 
     The config and ``state`` are validated here first, so a bad one raises
     BalancerError in the caller. A live actor of the same name is an error
@@ -413,10 +413,10 @@ def start_balancer(config: BalancerConfig | Mapping[str, Any] | None = None, nam
     cfg = _as_config(config)
     BalancerService(cfg, state=state, max_version_lag=max_version_lag)  # validate, without Ray or a port
     actor_cls = ray.remote(num_cpus=0, max_restarts=max_restarts)(BalancerService)
-    beside_caller = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=True)
+    placement = ({"scheduling_strategy": NodeAffinitySchedulingStrategy(
+        node_id=ray.get_runtime_context().get_node_id(), soft=True)} if beside_caller else {})
     handle = actor_cls.options(name=name, namespace=namespace, get_if_exists=False,
-                               lifetime="detached" if detached else None,
-                               scheduling_strategy=beside_caller).remote(
+                               lifetime="detached" if detached else None, **placement).remote(
         cfg.to_dict(), metrics_host=metrics_host, metrics_port=metrics_port, state=state,
         max_version_lag=max_version_lag)
     if wait:

@@ -102,7 +102,7 @@ def test_a_report_whose_batch_never_reached_the_learner_is_not_counted_twice(ray
     try:
         trainer.train(until=2)
         weights = decode_weights(ray.get(trainer.balancer.handle.latest.remote()))
-        orphan = ray.get(trainer.actors[0].sample.remote(trainer._broadcast(weights)))
+        orphan = ray.get(trainer.pool.actors[0].sample.remote(trainer._broadcast(weights, trainer.step)))
         assert ray.get(orphan.ack).outcome == "accepted"  # applied by the balancer, never trained on
         os.kill(trainer.actor_pids()[0], signal.SIGKILL)
         summary = trainer.train()
@@ -155,7 +155,7 @@ def test_a_step_that_cannot_finish_stops_without_a_new_checkpoint(ray_local, tmp
     trainer = Trainer(cfg, tmp_path / "run", quiet=True)
     try:
         _kill_at(trainer, step=2, actor=1)
-        wait_placed, replacements = trainer._wait_placed, []
+        wait_placed, replacements = trainer.pool.wait_placed, []
 
         def placed_then_killed(indices):
             placements = wait_placed(indices)
@@ -163,7 +163,7 @@ def test_a_step_that_cannot_finish_stops_without_a_new_checkpoint(ray_local, tmp
             os.kill(placements[0]["pid"], signal.SIGKILL)
             return placements
 
-        trainer._wait_placed = placed_then_killed
+        trainer.pool.wait_placed = placed_then_killed
         summary = trainer.train()
     finally:
         trainer.close()
@@ -206,7 +206,7 @@ def test_a_balancer_restart_that_fails_is_tried_again(ray_local, tmp_path):
 def test_an_actor_that_dies_while_starting_is_one_clear_error(ray_local, tmp_path, monkeypatch):
     import pytest
 
-    from learner.app import trainer as trainer_module
+    from learner.app import rollout_pool
     from learner.app.config import ConfigError
 
     class _WorkerThatCannotStart:  # defined here, so that Ray ships it by value to the worker
@@ -216,7 +216,7 @@ def test_an_actor_that_dies_while_starting_is_one_clear_error(ray_local, tmp_pat
         def placement(self):  # never reached: the constructor fails
             return {}
 
-    monkeypatch.setattr(trainer_module, "RolloutActor", ray.remote(num_cpus=1, max_restarts=0)(_WorkerThatCannotStart))
+    monkeypatch.setattr(rollout_pool, "RolloutActor", ray.remote(num_cpus=1, max_restarts=0)(_WorkerThatCannotStart))
     cfg = preset_config("default", iterations=2, actors=1, envs_per_actor=4, horizon=16, out=str(tmp_path / "run"))
     with pytest.raises(ConfigError, match=r"died while starting: .*no MuJoCo on this node \(simulated\)"):
         Trainer(cfg, tmp_path / "run", quiet=True)

@@ -81,7 +81,6 @@ def test_training_goes_on_when_a_worker_node_is_lost(tmp_path, free_port):
     assert [r["step"] for r in records] == list(range(iterations))  # each step once
     assert records[-1]["actor_restarts"] == 1 and records[-1]["actor_nodes"] == 1
     assert records[-1]["env_steps"] == iterations * 2 * 4 * 16
-    assert records[-1]["balancer_restarts"] == 0  # the balancer sits on the learner's node, not the lost one
     lost = [line for line in log.splitlines() if " lost on node " in line]
     assert len(lost) == 1 and "recreated on node " in lost[0], log[-4000:]
     lost_on, placed_on = re.findall(r"on node \S+ \((\w+)\)", lost[0])

@@ -10,36 +10,23 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import ray
 import torch
 
 from actors.batch import motion_library
 from actors.env import HumanoidEnv
 from actors.ray_setup import ClusterUnreachable, start_ray
-from actors.rollout import RolloutActor
 from balancer.client import BalancerClient
 from learner.amp_ppo import AMPPPO
 from learner.app.checkpoint import CheckpointError, list_checkpoints, save_checkpoint, to_numpy_tree, to_torch_tree
 from learner.app.config import ConfigError, TrainConfig, resolve_device
 from learner.app.files import write_atomic
 from learner.app.monitoring import RunMetrics
+from learner.app.rollout_pool import ActorFailure, RolloutPool
 from learner.app.run_folder import drop_metrics_from, read_resume_state, write_endpoints, write_run_folder
 from nets.networks import ActorCritic, Discriminator
 from protocol.messages import make_codec
 from protocol.records import ReportAck, Weights
-
-
-class ActorFailure(RuntimeError):
-    """Rollout actors died more often than the run allows, or a recreated one could not be placed."""
-
-
-def actor_seed(seed: int, index: int, restarts: int) -> int:
-    """The env and noise seed of actor ``index``: ``seed * 1000 + index`` at first; after its ``restarts``-th
-    restart, one derived from ``(seed, index, restarts)``."""
-    if restarts == 0:
-        return seed * 1000 + index
-    return int(np.random.SeedSequence([seed, index, restarts]).generate_state(1, np.uint64)[0] >> 1)
 
 
 class Trainer:
@@ -53,7 +40,7 @@ class Trainer:
     with the pre-update policy while the learner updates (policy lag 1, recorded as ``policy_lag``).
 
     A rollout actor that dies (its process or its node lost) is recreated with fresh envs (seeded by
-    :func:`actor_seed`) and asked again for whatever it was doing: a lost batch is sampled again, so
+    :func:`~learner.app.rollout_pool.actor_seed`) and asked again for whatever it was doing: a lost batch is sampled again, so
     every step still trains on K batches. The replacement continues the dead actor's report numbering
     from the last batch the learner received: if the lost batch's report reached the balancer, the
     resampled batch's report is a duplicate there, so the balancer counts each trained batch once
@@ -97,12 +84,9 @@ class Trainer:
             config.balancer, name, namespace, state=resume_state["balancer"] if resume_state else None,
             metrics_port=None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1),
             on_restart=self._balancer_restarted)
-        self.actor_restarts = [0] * rc.actors  # per actor, run total (its seed derives from it)
-        self._restart_steps: list[int] = []  # the learner step of each restart in this process
-        self._reported_seq = [0] * rc.actors  # seq of the last batch the learner received from each actor
-        self.actors = [self._create_actor(i) for i in range(rc.actors)]
         try:
-            self.actor_placements = self._wait_placed(range(rc.actors))
+            self.pool = RolloutPool(config, name, namespace, current_step=lambda: self.step,
+                                    on_restart=self._actor_restarted)
         except ActorFailure as exc:
             raise ConfigError(f"run.actors = {rc.actors}: {exc}") from None
         if resume_state is not None:
@@ -120,89 +104,16 @@ class Trainer:
         write_endpoints(self.run_dir, self.endpoints)
 
     def _balancer_restarted(self) -> None:
-        self._on_actors("reset_balancer")
+        self.pool.call_all("reset_balancer")
         self._write_endpoints()
 
     # ------------------------------------------------------------------ rollout actors
-    def _create_actor(self, i: int):
-        rc, net = self.config.run, self.config.network
-        restarts = self.actor_restarts[i]
-        options = {"name": f"{self._name}-actor-{i}" + (f"-restart-{restarts}" if restarts else ""),
-                   "namespace": self._namespace}
-        if rc.actors > 1:
-            options["scheduling_strategy"] = "SPREAD"  # across nodes: losing one node loses fewer actors
-        return RolloutActor.options(**options).remote(
-            actor_id=f"actor-{i}", env_config=self.config.env.to_dict(), num_envs=rc.envs_per_actor,
-            horizon=rc.horizon, seed=actor_seed(rc.seed, i, restarts), policy_hidden=net.policy_hidden,
-            disc_hidden=net.disc_hidden, activation=net.activation, init_log_std=net.init_log_std,
-            balancer_name=self._name, balancer_namespace=self._namespace, start_seq=self._reported_seq[i])
-
-    def _wait_placed(self, indices) -> list[dict]:
-        """The placements (pid, node) of actors ``indices``, once they are up; ActorFailure if they are not
-        placed within ``run.actor_start_timeout``."""
-        indices, timeout = list(indices), self.config.run.actor_start_timeout
-        try:
-            return ray.get([self.actors[i].placement.remote() for i in indices], timeout=timeout)
-        except ray.exceptions.GetTimeoutError:
-            raise ActorFailure(f"actor(s) {indices} not placed within {timeout:g} s (run.actor_start_timeout): "
-                               f"no free CPU for them in the cluster?") from None
-        except ray.exceptions.RayActorError as exc:  # died while starting: its constructor failed, or its node
-            raise ActorFailure(f"a rollout actor died while starting: {_actor_death_reason(exc)}") from None
+    def _actor_restarted(self, actor_id: str) -> None:
+        if getattr(self, "metrics", None) is not None:
+            self.metrics.actor_restarted(actor_id)
 
     def actor_pids(self) -> list[int]:
-        return [p["pid"] for p in self.actor_placements]
-
-    def _recent_restarts(self) -> int:
-        return sum(1 for s in self._restart_steps if s > self.step - self.config.run.actor_restart_window)
-
-    def _replace_actor(self, i: int, why: Exception) -> None:
-        """Recreate actor ``i``, which died (``why``), with fresh envs; ActorFailure once the restarts
-        within the window exceed ``run.max_actor_restarts`` by more than this step can use."""
-        rc = self.config.run
-        lost = self.actor_placements[i]
-        t0 = time.perf_counter()
-        while True:
-            if self._recent_restarts() > rc.max_actor_restarts:
-                raise ActorFailure(f"actor-{i} died again ({type(why).__name__}) after {self._recent_restarts()} "
-                                   f"restarts within {rc.actor_restart_window} steps "
-                                   f"(run.max_actor_restarts = {rc.max_actor_restarts})")
-            try:
-                ray.kill(self.actors[i], no_restart=True)
-            except Exception:  # already gone
-                pass
-            self.actor_restarts[i] += 1
-            self._restart_steps.append(self.step)
-            self.actors[i] = self._create_actor(i)
-            try:
-                self.actor_placements[i] = self._wait_placed([i])[0]
-                break
-            except ray.exceptions.RayActorError as exc:  # died while starting
-                why = exc
-        placed = self.actor_placements[i]
-        if getattr(self, "metrics", None) is not None:
-            self.metrics.actor_restarted(f"actor-{i}")
-        print(f"actor-{i} lost on {_node_name(lost)} ({type(why).__name__}): recreated on {_node_name(placed)} "
-              f"in {time.perf_counter() - t0:.1f} s with fresh envs (restart {sum(self.actor_restarts)}; "
-              f"{self._recent_restarts()} within {rc.actor_restart_window} steps, at most "
-              f"{rc.max_actor_restarts}); what it was doing is asked of it again", flush=True)
-
-    def _gather(self, method: str, refs: list, args: list[tuple]) -> list:
-        """``ray.get`` of each actor's call ``method(*args[i])`` (``refs[i]``, already submitted); the call of
-        an actor that died is made again to its replacement."""
-        results = []
-        for i, ref in enumerate(refs):
-            while True:
-                try:
-                    results.append(ray.get(ref))
-                    break
-                except ray.exceptions.RayActorError as exc:
-                    self._replace_actor(i, exc)
-                    ref = getattr(self.actors[i], method).remote(*args[i])
-        return results
-
-    def _on_actors(self, method: str, args: list[tuple] | None = None) -> list:
-        args = [()] * len(self.actors) if args is None else args
-        return self._gather(method, [getattr(a, method).remote(*x) for a, x in zip(self.actors, args)], args)
+        return self.pool.pids()
 
     def _broadcast(self, weights: Weights, step: int) -> ray.ObjectRef:
         log_std = self.config.network.log_std_at(step / self.config.run.iterations)
@@ -211,15 +122,15 @@ class Trainer:
         return ray.put(self.algorithm.broadcast(weights.version, self.codec))
 
     def _submit(self, broadcast_ref) -> tuple:
-        return broadcast_ref, [actor.sample.remote(broadcast_ref) for actor in self.actors]
+        return broadcast_ref, self.pool.sample(broadcast_ref)
 
     def _collect(self, pending: tuple) -> tuple[list[dict], ReportAck]:
         """The decoded batches (a lost one sampled again) and, once the balancer has applied their reports,
         the last report's ack."""
         broadcast_ref, refs = pending
-        samples = self._gather("sample", refs, [(broadcast_ref,)] * len(refs))
+        samples = self.pool.gather("sample", refs, [(broadcast_ref,)] * len(refs))
         batches = [self.codec.decode(s.trajectory, expect="trajectory") for s in samples]
-        self._reported_seq = [int(b["seq"]) for b in batches]
+        self.pool.reported_seq = [int(b["seq"]) for b in batches]
         reports, acks = [s.report for s in samples], [s.ack for s in samples]
         try:
             return batches, self._balancer_call("settle", reports, acks)
@@ -268,7 +179,7 @@ class Trainer:
                         weights = next_weights  # published before this batch was sampled
                     batches, ack = self._collect(pending)  # ack: the MAs after exactly the reports of batches <= step
                     pending = None
-                    too_many_restarts = self._recent_restarts() > cfg.run.max_actor_restarts
+                    too_many_restarts = self.pool.too_many_restarts()
                     ends_with_save = ((self.step + 1) % cfg.run.checkpoint_every == 0 or self.step + 1 == until
                                       or stop_signal() is not None or too_many_restarts)
                     if cfg.run.overlap and not ends_with_save:
@@ -289,7 +200,7 @@ class Trainer:
                               "ma_task": ack.ma_task, "ma_style": ack.ma_style,
                               "progress": self.step / cfg.run.iterations, "env_steps_per_s": n / dt,
                               "iteration_seconds": dt, "balancer_restarts": self.balancer.restarts,
-                              "actor_restarts": sum(self.actor_restarts), "actor_nodes": self._actor_nodes(),
+                              "actor_restarts": sum(self.pool.restarts), "actor_nodes": self.pool.nodes(),
                               "sample_seconds": max(b["sample_seconds"] for b in batches),
                               "learner_seconds": learner_seconds,
                               **_episode_stats(batches), **stats}
@@ -302,8 +213,8 @@ class Trainer:
                     # Ctrl-C with an overlapped batch in flight, one more step learns from it, then saves.
                     if ends_with_save or (stop_signal() is not None and pending is None):
                         self.save()
-                    if pending is None and self._recent_restarts() > cfg.run.max_actor_restarts:
-                        gave_up = (f"rollout actors died {self._recent_restarts()} times within "
+                    if pending is None and self.pool.too_many_restarts():
+                        gave_up = (f"rollout actors died {self.pool.recent_restarts()} times within "
                                    f"{cfg.run.actor_restart_window} learner steps (run.max_actor_restarts = "
                                    f"{cfg.run.max_actor_restarts}): stopped after step {self.step} with a "
                                    f"checkpoint")
@@ -318,20 +229,17 @@ class Trainer:
         summary = {"steps": self.step, "env_steps": self.env_steps,
                    "wall_seconds": time.perf_counter() - start_time, "final": last,
                    "endpoints": self.endpoints, "interrupted": stopped_by is not None, "signal": stopped_by,
-                   "gave_up": gave_up, "actor_restarts": sum(self.actor_restarts)}
+                   "gave_up": gave_up, "actor_restarts": sum(self.pool.restarts)}
         if self.step >= cfg.run.iterations and last is not None and gave_up is None:
             write_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
         return summary
 
-    def _actor_nodes(self) -> int:
-        return len({p["node_id"] for p in self.actor_placements})
-
     # ------------------------------------------------------------------ checkpoints
     def save(self) -> Path:
-        actor_states = self._on_actors("get_state")
+        actor_states = self.pool.call_all("get_state")
         state = {"step": self.step, "env_steps": self.env_steps, **self.algorithm.state_dict(),
                  "balancer": self._balancer_call("state_dict"), "actors": to_torch_tree(actor_states),
-                 "actor_restarts": list(self.actor_restarts), "config": self.config.to_dict()}
+                 "actor_restarts": list(self.pool.restarts), "config": self.config.to_dict()}
         return save_checkpoint(self.run_dir, state)
 
     def _restore(self, state: dict) -> None:
@@ -340,27 +248,25 @@ class Trainer:
             actor_states = to_numpy_tree(state["actors"])
         except (KeyError, ValueError, RuntimeError, TypeError) as exc:
             raise CheckpointError(f"{self.run_dir}: checkpoint does not fit this run: {exc}") from exc
-        if len(actor_states) != len(self.actors):
-            raise CheckpointError(f"{self.run_dir}: checkpoint has {len(actor_states)} actors, run has "
-                                  f"{len(self.actors)}")
-        restarts = [int(r) for r in state.get("actor_restarts", [0] * len(self.actors))]
-        if len(restarts) != len(self.actors):
-            raise CheckpointError(f"{self.run_dir}: checkpoint counts restarts of {len(restarts)} actors, run has "
-                                  f"{len(self.actors)}")
+        k = len(self.pool.actors)
+        if len(actor_states) != k:
+            raise CheckpointError(f"{self.run_dir}: checkpoint has {len(actor_states)} actors, run has {k}")
+        restarts = [int(r) for r in state.get("actor_restarts", [0] * k)]
+        if len(restarts) != k:
+            raise CheckpointError(f"{self.run_dir}: checkpoint counts restarts of {len(restarts)} actors, run has {k}")
         try:
-            self._on_actors("set_state", [(s,) for s in actor_states])
+            self.pool.call_all("set_state", [(s,) for s in actor_states])
         except ray.exceptions.RayTaskError as exc:
             raise CheckpointError(f"{self.run_dir}: the actors' state in the checkpoint does not fit: "
                                   f"{exc.cause if hasattr(exc, 'cause') else exc}") from exc
         # The window of restarts starts afresh: a resumed run is an operator's new attempt.
-        self.actor_restarts = [r + now for r, now in zip(restarts, self.actor_restarts)]
-        self._reported_seq = [int(s["seq"]) for s in actor_states]
+        self.pool.restarts = [r + now for r, now in zip(restarts, self.pool.restarts)]
+        self.pool.reported_seq = [int(s["seq"]) for s in actor_states]
         self.step, self.env_steps = int(state["step"]), int(state["env_steps"])
 
     def close(self) -> None:
         self.metrics.close()
-        for actor in self.actors:
-            ray.kill(actor)
+        self.pool.kill()
         self.balancer.close()
         if self._owns_ray:
             ray.shutdown()
@@ -404,21 +310,6 @@ def _deferred_stop_signals():
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-
-
-def _actor_death_reason(exc: Exception) -> str:
-    """The last line of what killed an actor (its constructor's exception where there was one)."""
-    cause = getattr(exc, "cause", None)
-    text = str(cause if cause is not None else exc).strip()
-    lines = [line for line in text.splitlines() if line.strip()]
-    return lines[-1].strip() if lines else type(exc).__name__
-
-
-def _node_name(placement: dict) -> str:
-    """``node IP (id prefix)``, the IP as the cluster knows the node."""
-    node_id = placement["node_id"] or ""
-    ip = next((n["NodeManagerAddress"] for n in ray.nodes() if n["NodeID"] == node_id), placement["node_ip"])
-    return f"node {ip} ({node_id[:8]})"
 
 
 def _status_line(r: dict, total: int) -> str:
