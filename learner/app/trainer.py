@@ -40,8 +40,8 @@ class Trainer:
     with the pre-update policy while the learner updates (policy lag 1, recorded as ``policy_lag``).
 
     A rollout actor that dies (its process or its node lost) is recreated with fresh envs (seeded by
-    :func:`~learner.app.rollout_pool.actor_seed`) and asked again for whatever it was doing: a lost batch is sampled again, so
-    every step still trains on K batches. The replacement continues the dead actor's report numbering
+    :func:`~learner.app.rollout_pool.actor_seed`) and asked again for whatever it was doing: a lost batch
+    is sampled again, so every step still trains on K batches. The replacement continues the dead actor's report numbering
     from the last batch the learner received: if the lost batch's report reached the balancer, the
     resampled batch's report is a duplicate there, so the balancer counts each trained batch once
     (keeping the moving averages of the batch it saw first). Restarts are counted
