@@ -99,6 +99,12 @@ def test_resuming_skips_finished_runs_and_finishes_an_interrupted_one(smoke, tmp
     lines = []
     assert run_experiment(PAPER, "smoke", copy, command="test", log=lines.append) == 0
     assert not any(line.startswith("finished ") for line in lines)
+    # --report-only trains nothing, even with a run left
+    (victim / "result.json").unlink()
+    lines = []
+    assert run_experiment(PAPER, "smoke", copy, command="test", log=lines.append, report_only=True) == 3
+    assert not any(line.startswith(("finished ", "experiment paper/smoke")) for line in lines)
+    assert "- runs: 14 of 15 finished" in (copy / "results.md").read_text()
 
 
 def test_a_run_folder_of_other_settings_is_refused(smoke, tmp_path):

@@ -185,8 +185,8 @@ def test_a_balancer_restart_that_fails_is_tried_again(ray_local, tmp_path):
         trainer.train(until=2)
         start, starts = trainer.balancer._start, []
 
-        def start_one_that_dies_at_once():
-            handle = start()
+        def start_one_that_dies_at_once(**kwargs):
+            handle = start(**kwargs)
             starts.append(handle)
             if len(starts) == 1:
                 ray.kill(handle, no_restart=True)

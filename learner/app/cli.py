@@ -246,7 +246,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             return 2
     try:
         return run_experiment(Path(args.config), args.budget, out, parallel=args.parallel, address=args.address,
-                              max_runs=args.max_runs, progress_every=args.progress_every, command=command)
+                              max_runs=args.max_runs, progress_every=args.progress_every, command=command,
+                              report_only=args.report_only)
     except (ConfigError, CheckpointError) as exc:
         print(f"phased-amp experiment: {exc}", file=sys.stderr)
         return 2
@@ -348,6 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train at most this many unfinished runs in this call, then report (exit 3 if runs are left)")
     p.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
     p.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (default 60)")
+    p.add_argument("--report-only", action="store_true",
+                   help="train nothing: write the tables and figures of the runs finished so far")
     p.set_defaults(func=_cmd_experiment)
 
     p = sub.add_parser("eval", help="evaluate a trained run (writes DIR/eval.json)")

@@ -113,6 +113,17 @@ def results_csv(rows: Sequence[Mapping[str, Any]]) -> str:
     return out.getvalue()
 
 
+def _session_lines(meta: Mapping[str, Any]) -> list[str]:
+    """One line naming the code of every call that trained runs, where there were several."""
+    sessions = meta.get("sessions") or []
+    if len(sessions) < 2:
+        return []
+    commits = ", ".join(f"`{s.get('commit', '?')[:12]}`" + (" (uncommitted changes)" if s.get("dirty") else "")
+                        for s in sessions)
+    return [f"- trained in {len(sessions)} calls, at commits {commits} (each run's config.json is its own record; "
+            f"`experiment.json` lists the calls)"]
+
+
 def _fmt(m: float | None, ci: float = math.nan, digits: int = 3) -> str:
     if m is None or not math.isfinite(m):
         return "-"
@@ -176,6 +187,7 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
              f"- command: `{meta.get('command', '?')}`",
              f"- code: commit `{meta.get('commit', '?')}`" + (" (with uncommitted changes)" if meta.get("dirty") else ""),
              f"- runs: {done} of {planned} finished" + ("" if done == planned else " (the table covers the finished ones)"),
+             *_session_lines(meta),
              f"- budget `{grid.budget}`: {grid.iterations} learner steps per run; seeds {list(grid.seeds)}; "
              f"motions {list(grid.motions)}; evaluation: {grid.eval_episodes} episodes per run, deterministic "
              f"policy, half from clip frames, half from the default pose", ""]

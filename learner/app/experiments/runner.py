@@ -156,7 +156,8 @@ def write_report(out: Path, grid: Grid, meta: dict[str, Any], log: Callable[[str
     return paths
 
 
-def _write_experiment_file(out: Path, grid_path: Path, grid: Grid, command: str) -> dict[str, Any]:
+def _write_experiment_file(out: Path, grid_path: Path, grid: Grid, command: str,
+                           record_session: bool = True) -> dict[str, Any]:
     path = out / EXPERIMENT_FILE
     try:
         previous = json.loads(path.read_text())
@@ -165,31 +166,35 @@ def _write_experiment_file(out: Path, grid_path: Path, grid: Grid, command: str)
     if previous and (previous.get("grid_name"), previous.get("budget")) != (grid.name, grid.budget):
         raise ConfigError(f"{out} holds experiment {previous.get('grid_name')!r} at budget "
                           f"{previous.get('budget')!r}: choose another --out for {grid.name!r} at {grid.budget!r}")
+    sessions = previous.get("sessions", [])
+    if record_session:
+        sessions = sessions + [{"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command,
+                                **source_commit(out)}]
+    if not record_session and previous:  # a report of runs trained by the recorded sessions
+        return previous
     meta = {"grid_name": grid.name, "grid_file": str(grid_path), "budget": grid.budget, "command": command,
-            **source_commit(out), "grid": grid.source,
-            "sessions": previous.get("sessions", []) + [{"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                                                          "command": command, **source_commit(out)}]}
+            **source_commit(out), "grid": grid.source, "sessions": sessions}
     write_json_atomic(path, meta)
     return meta
 
 
 def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | None = None,
                    address: str | None = None, max_runs: int | None = None, progress_every: float = 60.0,
-                   command: str = "", log: Callable[[str], None] = print) -> int:
+                   command: str = "", log: Callable[[str], None] = print, report_only: bool = False) -> int:
     """Train every unfinished run of the grid (at most ``parallel`` at once, at most ``max_runs`` in this
-    call), then write the report. Returns 0 when every run has finished, 1 if a run failed, 3 if runs
-    are left (``max_runs``)."""
+    call; none with ``report_only``), then write the report. Returns 0 when every run has finished, 1 if
+    a run failed, 3 if runs are left."""
     grid_path, out = Path(grid_path), Path(out)
     grid = load_grid(grid_path, budget, read_grid_file(grid_path))
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder")
     check_existing_runs(out, grid)
     out.mkdir(parents=True, exist_ok=True)
-    meta = _write_experiment_file(out, grid_path, grid, command)
+    meta = _write_experiment_file(out, grid_path, grid, command, record_session=not report_only)
     todo = [s for s in grid.runs if read_result(run_dir_of(out, s)) is None]
     done = len(grid.runs) - len(todo)
-    if max_runs is not None:
-        todo = todo[:max_runs]
+    if max_runs is not None or report_only:
+        todo = [] if report_only else todo[:max_runs]
     failures: list[str] = []
     if todo:
         try:
@@ -219,7 +224,7 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
 def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int, progress_every: float,
            log: Callable[[str], None]) -> list[str]:
     queue, running, failures, durations = list(todo), {}, [], []
-    started, last_line = time.time(), 0.0
+    started, last_line, changed = time.time(), 0.0, True
     try:
         while queue or running:
             while queue and len(running) < parallel:
@@ -230,8 +235,13 @@ def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int,
                                                      str(run_dir_of(out, spec).resolve()), identity,
                                                      grid.eval_episodes)
                 running[ref] = (spec, time.time(), _last_step(run_dir_of(out, spec)) / grid.iterations)
+            if changed or time.time() - last_line >= progress_every:
+                last_line, changed = time.time(), False
+                log(progress_line(grid, out, done, {s.name: (t0, f0) for s, t0, f0 in running.values()},
+                                  len(queue), started, durations, parallel))
             ready, _ = ray.wait(list(running), num_returns=1, timeout=min(progress_every, 10.0))
             for ref in ready:
+                changed = True
                 spec, t0, _ = running.pop(ref)
                 try:
                     ray.get(ref)
@@ -243,10 +253,7 @@ def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int,
                     cause = getattr(exc, "cause", None) or exc
                     failures.append(f"{spec.name}: {type(cause).__name__}: {str(cause).strip().splitlines()[-1]}")
                     log(f"run {spec.name} failed: {failures[-1]} (its checkpoints stay; the next call resumes it)")
-            if ready or time.time() - last_line >= progress_every:
-                last_line = time.time()
-                log(progress_line(grid, out, done, {s.name: (t0, f0) for s, t0, f0 in running.values()}, len(queue),
-                                  started, durations, parallel))
+        log(progress_line(grid, out, done, {}, 0, started, durations, parallel))
     except KeyboardInterrupt:
         log(f"interrupted: asking {len(running)} running run(s) to checkpoint and stop; "
             f"the next call resumes them")
