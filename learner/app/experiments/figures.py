@@ -141,7 +141,10 @@ def weights_figure(grid: Grid, curves: Mapping[str, Sequence[Mapping]], path: Pa
         _phase_lines(ax, grid)
         ax.set(title=f"{c.name}: task weight" + (f" (= {c.same_as})" if c.same_as else ""),
                xlabel="training progress", ylim=(0.0, 1.0))
-        ax.legend(fontsize=6)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6)
+        else:
+            ax.text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=ax.transAxes)
     for ax in list(axes.flat)[len(configs):]:
         ax.axis("off")
     fig.suptitle("task weight applied (solid) and scheduled by the balancer (dashed); style weight = 1 - task",
