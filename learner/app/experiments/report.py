@@ -160,15 +160,16 @@ SAME_TRAINING_KEYS = ("disc_loss", "task_reward_mean", "style_reward_mean", "epi
 
 
 def identical_configurations(grid: Grid, curves: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[tuple[str, str, str]]:
-    """(configuration, other, motion) where every seed of the two trained step for step the same
+    """(configuration, other, motion) where every seed both have finished trained step for step the same
     (the applied weights, losses and rewards of each step equal), though their configs differ."""
     found = []
     trained = [c for c in grid.configurations if not c.same_as]
     for i, a in enumerate(trained):
         for b in trained[i + 1:]:
             for motion in grid.motions:
-                pairs = list(zip(grid.runs_of(a.name, motion), grid.runs_of(b.name, motion)))
-                if pairs and all(x.name in curves and y.name in curves and len(curves[x.name]) > 0
+                pairs = [(x, y) for x, y in zip(grid.runs_of(a.name, motion), grid.runs_of(b.name, motion))
+                         if x.name in curves and y.name in curves]  # the seeds both have finished
+                if pairs and all(len(curves[x.name]) > 0
                                  and [[r.get(k) for k in SAME_TRAINING_KEYS] for r in curves[x.name]]
                                  == [[r.get(k) for k in SAME_TRAINING_KEYS] for r in curves[y.name]]
                                  for x, y in pairs):
@@ -226,8 +227,8 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
                      f"{_fmt(r['disc_agent_acc_last10'], r['disc_agent_acc_last10_ci95'])} | "
                      f"{_fmt(r['paper_disc_reward'], digits=2)} |")
     if identical:
-        lines += ["", "Step for step the same training (every seed's applied weights, losses and rewards equal at "
-                      "every learner step, though the configs differ):"]
+        lines += ["", "Step for step the same training (on every seed both have finished, the applied weights, "
+                      "losses and rewards equal at every learner step, though the configs differ):"]
         lines += [f"- `{a}` and `{b}` on {motion}" for a, b, motion in identical]
     diff_cols = ("disc_reward", "judge_reward", "pose_error", "targets_per_episode")
     diffs = differences(grid, results, "baseline", diff_cols)
