@@ -166,14 +166,14 @@ def _write_experiment_file(out: Path, grid_path: Path, grid: Grid, command: str,
     if previous and (previous.get("grid_name"), previous.get("budget")) != (grid.name, grid.budget):
         raise ConfigError(f"{out} holds experiment {previous.get('grid_name')!r} at budget "
                           f"{previous.get('budget')!r}: choose another --out for {grid.name!r} at {grid.budget!r}")
-    sessions = previous.get("sessions", [])
-    if record_session:
-        sessions = sessions + [{"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command,
-                                **source_commit(out)}]
     if not record_session and previous:  # a report of runs trained by the recorded sessions
         return previous
+    code = source_commit(out)
+    sessions = previous.get("sessions", [])
+    if record_session:
+        sessions = sessions + [{"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command, **code}]
     meta = {"grid_name": grid.name, "grid_file": str(grid_path), "budget": grid.budget, "command": command,
-            **source_commit(out), "grid": grid.source, "sessions": sessions}
+            **code, "grid": grid.source, "sessions": sessions}
     write_json_atomic(path, meta)
     return meta
 
