@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from learner.app.config import ConfigError, preset_config
-from learner.app.learner_placement import choose_placement, learner_task_options
+from learner.app.learner_placement import _interrupted, choose_placement, learner_task_options
 from learner.app.monitoring import read_metrics
 
 BIN = Path(sys.executable).parent
@@ -47,6 +47,13 @@ def test_the_learner_task_asks_for_a_gpu_only_when_it_will_use_one():
 def test_bad_placement_refused():
     with pytest.raises(ConfigError, match="learner_placement"):
         _config(learner_placement="gpu")
+
+
+def test_a_cancelled_learner_task_claims_no_pid_or_step():
+    # The driver writes this summary when the task never returned its own: the driver's pid would be a lie.
+    summary = _interrupted(15)
+    assert summary["interrupted"] and summary["signal"] == 15
+    assert summary["learner_pid"] is None and summary["steps"] is None
 
 
 def _train(out: Path, placement: str) -> subprocess.Popen:

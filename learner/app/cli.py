@@ -127,8 +127,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 3
     if summary["interrupted"]:
-        print(f"interrupted after step {summary['steps']}: checkpoint written; continue with "
-              f"`phased-amp train --resume --out {run_dir}`", file=sys.stderr)
+        where = (f"after step {summary['steps']}: checkpoint written" if summary["steps"] is not None else
+                 "(the learner task did not report its last step: its newest checkpoint is kept)")
+        print(f"interrupted {where}; continue with `phased-amp train --resume --out {run_dir}`", file=sys.stderr)
         return 128 + summary["signal"]  # the shell's status for a process ended by that signal
     print(f"done: {summary['steps']} steps, {summary['env_steps']:,} env steps in {summary['wall_seconds']:.0f} s; "
           f"curves {summary['curves']}, metrics {run_dir / 'metrics.jsonl'}")

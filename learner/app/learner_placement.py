@@ -2,7 +2,6 @@
 places (on a node with a GPU when the learner wants CUDA and this machine has none)."""
 from __future__ import annotations
 
-import os
 import signal
 from pathlib import Path
 from typing import Any, Callable
@@ -74,4 +73,6 @@ def run_on_cluster(config: TrainConfig, run_dir: Path, resume: bool, cluster_gpu
 
 
 def _interrupted(signum: int) -> dict[str, Any]:
-    return {"interrupted": True, "signal": int(signum), "gave_up": None, "steps": None, "learner_pid": os.getpid()}
+    """The summary of a learner task that was cancelled before it could return its own: where it ran and
+    how far it got are unknown here (its run folder's last checkpoint says)."""
+    return {"interrupted": True, "signal": int(signum), "gave_up": None, "steps": None, "learner_pid": None}
