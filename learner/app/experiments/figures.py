@@ -106,7 +106,8 @@ def figure1(grid: Grid, results: Mapping[str, Mapping[str, Any]], curves: Mappin
                 ax.errorbar(xs, [t[0] for t in total], yerr=_err(total), fmt="none", ecolor="k", capsize=2)
         ax.set_xticks(np.arange(len(grid.motions)), grid.motions)
         ax.set_title(title, fontsize=10)
-        ax.legend(fontsize=7)
+        ax.margins(y=0.3)  # headroom above the bars for the legend
+        ax.legend(fontsize=7, loc="upper right", ncol=2)
     axes[2].text(0.01, 0.98, "stacked: position, rotation (dots), joints (hatched)", transform=axes[2].transAxes,
                  fontsize=7, va="top")
     fig.suptitle(f"{grid.name}, budget {grid.budget}: {len(results)} of {len(grid.runs)} runs", fontsize=11)
