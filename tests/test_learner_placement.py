@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from learner.app.config import ConfigError, preset_config
-from learner.app.learner_placement import _interrupted, choose_placement, learner_task_options
+from learner.app.learner_placement import cancelled_summary, choose_placement, learner_task_options
 from learner.app.monitoring import read_metrics
 
 BIN = Path(sys.executable).parent
@@ -51,7 +51,7 @@ def test_bad_placement_refused():
 
 def test_a_cancelled_learner_task_claims_no_pid_or_step():
     # The driver writes this summary when the task never returned its own: the driver's pid would be a lie.
-    summary = _interrupted(15)
+    summary = cancelled_summary(15)
     assert summary["interrupted"] and summary["signal"] == 15
     assert summary["learner_pid"] is None and summary["steps"] is None
 

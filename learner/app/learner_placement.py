@@ -63,16 +63,16 @@ def run_on_cluster(config: TrainConfig, run_dir: Path, resume: bool, cluster_gpu
         ready, _ = ray.wait([ref], timeout=600)
         signum = received[0] if received else signal.SIGINT
         try:
-            summary = ray.get(ready[0]) if ready else _interrupted(signum)
+            summary = ray.get(ready[0]) if ready else cancelled_summary(signum)
         except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError):
-            summary = _interrupted(signum)
+            summary = cancelled_summary(signum)
         return {**summary, "signal": int(signum)} if summary.get("interrupted") else summary
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
 
 
-def _interrupted(signum: int) -> dict[str, Any]:
+def cancelled_summary(signum: int) -> dict[str, Any]:
     """The summary of a learner task that was cancelled before it could return its own: where it ran and
     how far it got are unknown here (its run folder's last checkpoint says)."""
     return {"interrupted": True, "signal": int(signum), "gave_up": None, "steps": None, "learner_pid": None}
