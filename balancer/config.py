@@ -13,7 +13,7 @@ from protocol.records_io import from_plain_dict, to_plain_dict
 
 SCHEDULES = ("fixed", "ema", "phased")
 
-_FLOAT_FIELDS = ("alpha", "w_min", "w_max", "warmup_end", "transition_end")
+_FLOAT_FIELDS = ("alpha", "w_min", "w_max", "warmup_end", "transition_end", "fixed_task_weight")
 #: Bounds on what callers may send: they decide what is accepted, not what the weights are, so they are
 #: left out of the fingerprint (a state saved under other limits loads if it is within these).
 LIMIT_FIELDS = ("max_actor_id_chars", "max_actors", "max_count", "max_seq", "max_seq_jump", "max_message_bytes")
@@ -39,7 +39,8 @@ class BalancerLimitError(BalancerError):
 class BalancerConfig:
     """Settings of a :class:`~balancer.core.RewardBalancer`.
 
-    schedule:        "fixed" (always 0.5/0.5, the AMP baseline), "ema" (computed
+    schedule:        "fixed" (always fixed_task_weight / 1 - fixed_task_weight: 0.5/0.5 by default, the
+                     AMP baseline), "ema" (computed
                      weights from step 0) or "phased" (0.5/0.5 warm-up, linear
                      transition, then computed weights).
     alpha:           EMA factor for the reward magnitudes, 0 < alpha < 1.
@@ -48,6 +49,8 @@ class BalancerConfig:
     transition_end:  fraction of total_steps where the adaptive phase starts;
                      0 <= warmup_end <= transition_end <= 1.
     update_interval: weights are refreshed every this many learner steps (>= 1).
+    fixed_task_weight: the task weight of the "fixed" schedule, 0 < w < 1 (default 0.5); the style
+                     weight is 1 - w. The other schedules' warm-up stays 0.5/0.5.
     apply_weights:   True (default): the published weights are the schedule's. False: the schedule is
                      still computed and published as ``scheduled_task``/``_style``, but the weights to
                      apply stay 0.5/0.5 (what the seed paper's code did: its weights never moved).
@@ -89,6 +92,7 @@ class BalancerConfig:
     max_seq_jump: int = 1024
     max_message_bytes: int = 4096
     apply_weights: bool = True
+    fixed_task_weight: float = 0.5
 
     def __post_init__(self) -> None:
         self.validate()
@@ -124,6 +128,8 @@ class BalancerConfig:
 
         if not isinstance(self.apply_weights, bool):
             raise bad("apply_weights", "must be true or false")
+        if not 0.0 < self.fixed_task_weight < 1.0:
+            raise bad("fixed_task_weight", "must satisfy 0 < fixed_task_weight < 1")
         if not 0.0 < self.alpha < 1.0:
             raise bad("alpha", "must satisfy 0 < alpha < 1")
         if not self.w_min > 0.0:
@@ -153,9 +159,12 @@ class BalancerConfig:
     def fingerprint(self) -> str:
         """Short hash of the fields that decide the weights (saved in state dicts, so that a state is
         only loaded into a balancer that computes the same weights): all but the LIMIT_FIELDS, and
-        ``apply_weights`` only when it is off (states saved before the field existed keep loading)."""
+        ``apply_weights`` and ``fixed_task_weight`` only when they are not their defaults (states saved
+        before the fields existed keep loading)."""
         fields = {k: v for k, v in self.to_dict().items() if k not in LIMIT_FIELDS}
         if self.apply_weights:
             del fields["apply_weights"]
+        if self.fixed_task_weight == 0.5:
+            del fields["fixed_task_weight"]
         text = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -80,7 +80,8 @@ class RewardBalancer:
       between refreshes `step` returns the last published weights unchanged.
       `version` grows by one at each refresh. `s` must not go backwards.
     - What a refresh publishes, with progress `p = s / total_steps`: schedule
-      `"fixed"`: always 0.5 / 0.5 (the AMP baseline). `"ema"`: the computed
+      `"fixed"`: always `fixed_task_weight` / `1 - fixed_task_weight` (0.5 / 0.5 by
+      default: the AMP baseline). `"ema"`: the computed
       weights from step 0 on. `"phased"`: 0.5 / 0.5 while `p < warmup_end`;
       `(1 - lam) * 0.5 + lam * computed` with
       `lam = (p - warmup_end) / (transition_end - warmup_end)` while
@@ -98,8 +99,8 @@ class RewardBalancer:
 
     - The first refresh (the first `step` call, normally `step(0)`) publishes
       version 1. Before it, `published` is a placeholder
-      `Weights(0.5, 0.5, version=0, phase="initial" ("fixed" for the fixed
-      schedule), step=0)`. A report message's `weights_version` 0 therefore
+      `Weights(0.5, 0.5, version=0, phase="initial", step=0)` (the fixed
+      schedule's own weights and phase `"fixed"` for that schedule). A report message's `weights_version` 0 therefore
       means "no weights received yet".
     - The `"ema"` schedule always reports phase `"adaptive"`.
     - If `warmup_end == transition_end` there is no transition: the phased
@@ -124,8 +125,10 @@ class RewardBalancer:
         self._transitions = 0
         self._last_step = -1  # -1: step() not called yet
         self._next_refresh = 0
-        placeholder_phase = "fixed" if config.schedule == "fixed" else "initial"
-        self._published = Weights(0.5, 0.5, 0, placeholder_phase, 0)
+        if config.schedule == "fixed":
+            self._published = Weights(*self._fixed_weights(), 0, "fixed", 0)
+        else:
+            self._published = Weights(0.5, 0.5, 0, "initial", 0)
 
     # ---------------------------------------------------------------- reads
     @property
@@ -227,10 +230,14 @@ class RewardBalancer:
             self._next_refresh = (s // interval + 1) * interval
         return self._published
 
+    def _fixed_weights(self) -> tuple[float, float]:
+        w = self._cfg.fixed_task_weight
+        return w, 1.0 - w
+
     def _target(self, s: int) -> tuple[float, float, str]:
         cfg = self._cfg
         if cfg.schedule == "fixed":
-            return 0.5, 0.5, "fixed"
+            return (*self._fixed_weights(), "fixed")
         if cfg.schedule == "ema":
             return (*self.computed, "adaptive")
         p = s / cfg.total_steps

@@ -114,6 +114,18 @@ def test_fixed_schedule_always_half():
     assert w.version > 1
 
 
+def test_fixed_schedule_with_other_weights():
+    b = make(schedule="fixed", fixed_task_weight=0.3, update_interval=10, total_steps=100)
+    assert (b.published.task, b.published.style, b.published.version) == approx((0.3, 0.7, 0))
+    for s in range(0, 100, 7):
+        b.report(task=5.0, style=0.01 * (s + 1), count=4)
+        w = b.step(s)
+        assert (w.task, w.style) == approx((0.3, 0.7)) and w.phase == "fixed"
+    # Only the fixed schedule uses it: a phased run's warm-up stays 0.5 / 0.5.
+    assert make(fixed_task_weight=0.3, total_steps=100).step(0).task == 0.5
+    assert BalancerConfig(fixed_task_weight=0.3).fingerprint() != BalancerConfig().fingerprint()
+
+
 def test_ema_schedule_uses_computed_from_step_zero():
     b = make(schedule="ema")
     b.report(task=0.3, style=0.1, count=1)
@@ -273,7 +285,8 @@ def test_default_config():
     assert BalancerConfig().to_dict() == dict(
         schedule="phased", alpha=0.9, w_min=0.2, w_max=5.0, warmup_end=0.2,
         transition_end=0.3, update_interval=100, total_steps=10_000, max_actor_id_chars=128, max_actors=4096,
-        max_count=2**24, max_seq=2**53 - 1, max_seq_jump=1024, max_message_bytes=4096, apply_weights=True)
+        max_count=2**24, max_seq=2**53 - 1, max_seq_jump=1024, max_message_bytes=4096, apply_weights=True,
+        fixed_task_weight=0.5)
 
 
 @pytest.mark.parametrize("field,value", [
@@ -290,6 +303,7 @@ def test_default_config():
     ("update_interval", 2**70),
     ("max_actor_id_chars", 0), ("max_actors", 0), ("max_count", 0), ("max_count", 2**53), ("max_seq", 2**64 - 1),
     ("max_seq_jump", 0), ("max_seq_jump", 1.0), ("max_message_bytes", 100),
+    ("fixed_task_weight", 0.0), ("fixed_task_weight", 1.0), ("fixed_task_weight", math.nan),
 ])
 def test_config_validation_names_field_and_value(field, value):
     with pytest.raises(BalancerError) as err:

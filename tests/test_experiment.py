@@ -41,7 +41,7 @@ def test_smoke_grid_writes_every_output_with_one_finite_row_per_configuration_an
         rows = list(csv.DictReader(f))
     assert [(r["configuration"], r["motion"]) for r in rows] == [
         (c.name, m) for c in grid.configurations for m in grid.motions]
-    assert len(rows) == 6 * 3
+    assert len(rows) == 7 * 3  # the paper's six runs and the fixed-style control, on three motions
     for r in rows:
         for key in ("disc_reward", "judge_reward", "pose_error", "pose_error_position", "pose_error_rotation",
                     "pose_error_joint", "targets_per_episode", "no_fall_share", "fall_rate", "forward_speed"):
@@ -69,6 +69,9 @@ def test_run3_observe_applies_half_half_while_its_schedule_moves_and_run4_applie
         assert late and all((r["w_task"], r["w_style"]) == (r["w_task_scheduled"], r["w_style_scheduled"])
                             for r in late)
         assert max(abs(r["w_task"] - 0.5) for r in late) > 0.05
+        (fixed,) = grid.runs_of("fixed-style", motion)
+        rows = read_curves(out / "runs" / fixed.name / "curves.csv")
+        assert {(r["w_task"], r["w_style"]) for r in rows} == {(0.46, 0.54)}
 
 
 def test_resuming_skips_finished_runs_and_finishes_an_interrupted_one(smoke, tmp_path):
