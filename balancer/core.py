@@ -100,8 +100,8 @@ class RewardBalancer:
     - The first refresh (the first `step` call, normally `step(0)`) publishes
       version 1. Before it, `published` is a placeholder
       `Weights(0.5, 0.5, version=0, phase="initial", step=0)` (the fixed
-      schedule's own weights and phase `"fixed"` for that schedule). A report message's `weights_version` 0 therefore
-      means "no weights received yet".
+      schedule's own weights and phase `"fixed"` for that schedule). A report
+      message's `weights_version` 0 therefore means "no weights received yet".
     - The `"ema"` schedule always reports phase `"adaptive"`.
     - If `warmup_end == transition_end` there is no transition: the phased
       schedule goes straight from "initial" to "adaptive".
