@@ -88,7 +88,7 @@ def test_resuming_skips_finished_runs_and_finishes_an_interrupted_one(smoke, tmp
     lines = []
     status = run_experiment(PAPER, "smoke", copy, command="test", log=lines.append)
     assert status == 0, lines
-    assert lines[0].startswith("experiment paper/smoke: 15 runs, 14 finished before, 1 to train"), lines[0]
+    assert lines[0].startswith("experiment paper/smoke: 18 runs, 17 finished before, 1 to train"), lines[0]
     finished = [line for line in lines if line.startswith("finished ")]
     assert len(finished) == 1 and finished[0].startswith("finished run2-jog-s0"), finished
     for p, stamp in stamps.items():
@@ -107,7 +107,7 @@ def test_resuming_skips_finished_runs_and_finishes_an_interrupted_one(smoke, tmp
     lines = []
     assert run_experiment(PAPER, "smoke", copy, command="test", log=lines.append, report_only=True) == 3
     assert not any(line.startswith(("finished ", "experiment paper/smoke")) for line in lines)
-    assert "- runs: 14 of 15 finished" in (copy / "results.md").read_text()
+    assert "- runs: 17 of 18 finished" in (copy / "results.md").read_text()
 
 
 def test_a_run_folder_of_other_settings_is_refused(smoke, tmp_path):
