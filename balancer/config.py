@@ -17,6 +17,9 @@ _FLOAT_FIELDS = ("alpha", "w_min", "w_max", "warmup_end", "transition_end", "fix
 #: Bounds on what callers may send: they decide what is accepted, not what the weights are, so they are
 #: left out of the fingerprint (a state saved under other limits loads if it is within these).
 LIMIT_FIELDS = ("max_actor_id_chars", "max_actors", "max_count", "max_seq", "max_seq_jump", "max_message_bytes")
+#: Fields added after states were first saved: in the fingerprint only away from their defaults, so that
+#: those states keep loading.
+LATER_FIELDS = ("apply_weights", "fixed_task_weight")
 _INT_FIELDS = ("update_interval", "total_steps", *LIMIT_FIELDS)
 
 #: Every int the balancer takes, keeps or publishes (steps, counts, seqs, totals) stays at or below this
@@ -158,13 +161,10 @@ class BalancerConfig:
 
     def fingerprint(self) -> str:
         """Short hash of the fields that decide the weights (saved in state dicts, so that a state is
-        only loaded into a balancer that computes the same weights): all but the LIMIT_FIELDS, and
-        ``apply_weights`` and ``fixed_task_weight`` only when they are not their defaults (states saved
-        before the fields existed keep loading)."""
-        fields = {k: v for k, v in self.to_dict().items() if k not in LIMIT_FIELDS}
-        if self.apply_weights:
-            del fields["apply_weights"]
-        if self.fixed_task_weight == 0.5:
-            del fields["fixed_task_weight"]
+        only loaded into a balancer that computes the same weights): all but the LIMIT_FIELDS, and the
+        LATER_FIELDS only where they differ from their defaults."""
+        defaults = BalancerConfig.__dataclass_fields__
+        fields = {k: v for k, v in self.to_dict().items() if k not in LIMIT_FIELDS
+                  and not (k in LATER_FIELDS and v == defaults[k].default)}
         text = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
