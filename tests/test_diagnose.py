@@ -66,3 +66,17 @@ def test_diagnose_rejects_a_folder_that_is_not_a_run(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "config.json" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_disc_gp_sweep_script_on_noise_free_rollouts_of_the_shipped_policy():
+    """docs/scripts/disc_gp_sweep.py, behind docs/recipe.md's GP and noise-free-batch figures, still runs."""
+    script = ROOT / "docs" / "scripts" / "disc_gp_sweep.py"
+    proc = subprocess.run([sys.executable, str(script), str(ROOT / "pretrained" / "walk"), "--gp", "10,40",
+                           "--updates", "2", "--envs", "4", "--steps", "30", "--deterministic"],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = [l for l in proc.stdout.splitlines() if l.startswith("GP")]
+    assert [l.split(":")[0].split()[1] for l in lines] == ["10.0", "40.0"]
+    for line in lines:
+        acc = float(line.split("agent accuracy ")[1].split(",")[0])
+        assert 0.0 <= acc <= 1.0

@@ -1,7 +1,9 @@
-"""Recipe experiment: does a stronger gradient penalty let a trained run's discriminator mistake its policy
-for the clip? Continues the run's discriminator on fixed rollouts of its policy at several GP weights.
+"""Recipe experiment: does a stronger gradient penalty, or noise-free agent samples, let a trained run's
+discriminator mistake its policy for the clip? Continues the run's discriminator on fixed rollouts of its
+policy (sampled actions, or the deterministic mean with --deterministic) at several GP weights.
 
-python docs/scripts/disc_gp_sweep.py RUN_DIR [--gp 10,40,100,300] [--updates 150]
+python docs/scripts/disc_gp_sweep.py RUN_DIR [--gp 10,40,100,300] [--updates 150] [--deterministic]
+    [--envs 64] [--steps 300]
 """
 from __future__ import annotations
 
@@ -24,11 +26,16 @@ def main() -> None:
     parser.add_argument("--gp", default="10,40,100,300", help="comma-separated GP weights")
     parser.add_argument("--updates", type=int, default=150, help="discriminator updates per weight")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--envs", type=int, default=64, help="rollout environments")
+    parser.add_argument("--steps", type=int, default=300, help="control steps per environment")
+    parser.add_argument("--deterministic", action="store_true",
+                        help="agent samples from the policy's mean action, without its exploration noise")
     args = parser.parse_args()
     torch.set_num_threads(1)
     run = load_run(args.run)
     amp = run.config.amp
-    agent = run.amp_norm.normalize(rollout_amp_obs(run, 64, 300, args.seed, deterministic=False)).astype(np.float32)
+    agent = rollout_amp_obs(run, args.envs, args.steps, args.seed, deterministic=args.deterministic)
+    agent = run.amp_norm.normalize(agent).astype(np.float32)
     demos = run.env.library.sample_amp_demos(np.random.default_rng(args.seed + 1), 100_000)
     demos = run.amp_norm.normalize(demos).astype(np.float32)
     train, held_out = agent[: len(agent) // 2], torch.as_tensor(agent[len(agent) // 2:])
