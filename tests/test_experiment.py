@@ -123,7 +123,7 @@ def test_a_run_folder_of_other_settings_is_refused(smoke, tmp_path):
 @pytest.mark.parametrize("change, words", [
     (lambda t: t + "\nbogus = 1\n", "unknown key"),
     (lambda t: t.replace('same_as = "run3"', 'same_as = "run9"'), "same_as"),
-    (lambda t: t.replace('configurations = ["baseline", "run3", "run3-observe", "run4"]',
+    (lambda t: t.replace('configurations = ["baseline", "run3", "run3-observe", "run4", "fixed-style"]',
                          'configurations = ["baseline", "run4"]'), "alias needs its target"),
     (lambda t: t.replace('"balancer.alpha" = 0.9,', '"balancer.alpha" = 1.5,', 1), "run run3-walk-s0.*alpha"),
     (lambda t: t.replace('"balancer.alpha" = 0.9,', '"balancer.nosuch" = 1,', 1), "has no field 'nosuch'"),
