@@ -108,6 +108,9 @@ def test_resuming_skips_finished_runs_and_finishes_an_interrupted_one(smoke, tmp
     assert run_experiment(PAPER, "smoke", copy, command="test", log=lines.append, report_only=True) == 3
     assert not any(line.startswith(("finished ", "experiment paper/smoke")) for line in lines)
     assert "- runs: 17 of 18 finished" in (copy / "results.md").read_text()
+    # the judge already trained on jog is kept (not thrown away) while a jog run is left
+    judge = json.loads((copy / "judge.json").read_text())
+    assert set(judge) == set(load_grid(PAPER, "smoke").motions) and "run2-jog-s0" in judge["jog"]["runs"]
 
 
 def test_a_run_folder_of_other_settings_is_refused(smoke, tmp_path):

@@ -267,6 +267,10 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
                          f"{len(j['runs'])} runs and as many clip samples; on held-out clip samples it gives reward "
                          f"{d['reward']:.3f} (demo accuracy {d['demo_acc']:.3f}); each run scored on "
                          f"{j['samples']['per_run_scored']:,} samples of fresh rollouts.")
+            left = sorted(s.name for s in grid.runs if s.motion == motion and s.name not in j["runs"])
+            if left:
+                lines.append(f"  It judged an earlier set of runs: {', '.join(left)} not judged yet; the judge is "
+                             f"trained again once every {motion} run has finished.")
     lines += ["", "Figures: `figure1.png` (discriminator loss over training with the 20 % / 30 % boundaries, "
               "final discriminator rewards per motion and configuration, weighted pose errors) and `weights.png` "
               "(applied and scheduled weights over training per configuration).", ""]

@@ -113,7 +113,8 @@ def progress_line(grid: Grid, out: Path, done: int, running: dict[str, tuple[flo
 
 def _judged(out: Path, grid: Grid, results: dict[str, dict], log: Callable[[str], None]) -> dict[str, Any]:
     """The judge's scores per motion whose runs have all finished (reused from judge.json while the set of
-    runs is the same); run results get a ``judge`` entry."""
+    runs is the same); run results get a ``judge`` entry. A motion with runs left keeps the judge it had
+    (of an earlier set of runs, e.g. before a configuration was added) until they finish."""
     path = Path(out) / JUDGE_FILE
     try:
         saved = json.loads(path.read_text())
@@ -122,9 +123,11 @@ def _judged(out: Path, grid: Grid, results: dict[str, dict], log: Callable[[str]
     judged = {}
     for motion in grid.motions:
         names = sorted(s.name for s in grid.runs if s.motion == motion)
-        if not names or not all(n in results for n in names):
-            continue
         previous = saved.get(motion)
+        if not names or not all(n in results for n in names):
+            if previous:
+                judged[motion] = previous
+            continue
         if previous and sorted(previous["runs"]) == names and previous.get("settings") == grid.judge:
             judged[motion] = previous
             continue
@@ -134,7 +137,8 @@ def _judged(out: Path, grid: Grid, results: dict[str, dict], log: Callable[[str]
     write_json_atomic(path, judged)
     for motion, j in judged.items():
         for name, scores in j["runs"].items():
-            results[name] = {**results[name], "judge": scores}
+            if name in results:
+                results[name] = {**results[name], "judge": scores}
     return judged
 
 
