@@ -1,0 +1,97 @@
+"""A run's policy acting in its env one control step at a time (deterministic actions), with the reference
+clip's pose and the target marker drawn beside it in a MuJoCo scene: what `render` films and `play` shows."""
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import torch
+
+from learner.app.evaluate import RunArtifacts
+from motions.rotations import heading_angle, quat_mul, yaw_quat
+
+#: Where the reference character walks beside the policy: metres to the policy's left.
+REFERENCE_OFFSET = 1.2
+REFERENCE_RGBA = (0.95, 0.65, 0.25, 0.55)
+TARGET_RGBA = (0.9, 0.15, 0.15, 0.9)
+
+
+class PolicyPlayback:
+    """``run``'s env with its policy acting: :meth:`reset` starts an episode, :meth:`step` takes one control
+    step, :meth:`draw` adds the reference pose and the target to a scene of the env's current state.
+
+    ``obs`` / ``info`` are the env's latest; ``steps`` counts the episode's control steps; ``terminated``
+    (fell) and ``truncated`` (time limit) are those of the latest step."""
+
+    def __init__(self, run: RunArtifacts):
+        self.run = run
+        self.env = run.env
+        self.control_hz = self.env.config.control_hz
+        self._ref_data = mujoco.MjData(self.env.model)
+        self._option, self._perturb = mujoco.MjvOption(), mujoco.MjvPerturb()
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> None:
+        """A new episode (``seed`` / ``options`` as HumanoidEnv.reset); the reference clip restarts from the
+        clip time it began at."""
+        self.obs, self.info = self.env.reset(seed=seed, options=options)
+        self.clip = self.env.library.clips[self.info["clip_id"]]
+        self.clip_t0 = self.info["clip_time"]
+        self.steps = 0
+        self.terminated = self.truncated = False
+
+    def step(self) -> None:
+        x = self.run.obs_norm.normalize(self.obs[None])
+        with torch.no_grad():
+            action, _, _ = self.run.actor_critic.act(torch.as_tensor(x, dtype=torch.float32), deterministic=True)
+        self.obs, _, terminated, truncated, self.info = self.env.step(action[0].numpy())
+        self.steps += 1
+        self.terminated, self.truncated = bool(terminated), bool(truncated)
+
+    def move_target(self, angle: float, distance: float) -> np.ndarray:
+        """Put the target ``distance`` metres from the character in direction ``angle`` (radians from its
+        heading, counter-clockwise: pi / 2 is its left); the policy sees it from the next action on.
+        Returns the target's world (x, y)."""
+        qpos = self.env.data.qpos
+        direction = float(heading_angle(qpos[3:7])) + angle
+        target = np.array([qpos[0] + distance * math.cos(direction), qpos[1] + distance * math.sin(direction)])
+        self.obs = self.env.set_target(target)
+        self.info["target_xy"] = target.copy()
+        return target
+
+    def draw(self, scene: mujoco.MjvScene, qpos: np.ndarray, reference: bool = True) -> None:
+        """Add the reference clip's pose (when ``reference``) and the target marker to ``scene``, placed by the
+        policy's ``qpos``."""
+        if reference:
+            heading, left = heading_and_left(qpos)
+            self._add_reference(self.clip_t0 + self.steps / self.control_hz, qpos, heading, left, scene)
+        add_target(scene, self.info["target_xy"])
+
+    def _add_reference(self, t, policy_qpos, heading, left, scene) -> None:
+        """The clip's pose at time ``t``: beside the policy (``left`` of it, a unit vector), turned to its
+        ``heading``, tinted."""
+        model, ref_data = self.env.model, self._ref_data
+        qpos, _ = self.clip.sample(t)
+        turn = heading - float(heading_angle(qpos[3:7]))
+        ref_data.qpos[:] = qpos
+        ref_data.qpos[3:7] = quat_mul(yaw_quat(np.array(turn)), qpos[3:7])
+        ref_data.qpos[0:2] = policy_qpos[0:2] + REFERENCE_OFFSET * left
+        mujoco.mj_kinematics(model, ref_data)
+        first = scene.ngeom
+        mujoco.mjv_addGeoms(model, ref_data, self._option, self._perturb, mujoco.mjtCatBit.mjCAT_DYNAMIC, scene)
+        for i in range(first, scene.ngeom):
+            scene.geoms[i].rgba[:] = REFERENCE_RGBA
+
+
+def heading_and_left(qpos: np.ndarray) -> tuple[float, np.ndarray]:
+    """The character's heading (radians) and the unit vector to its left on the ground."""
+    heading = float(heading_angle(qpos[3:7]))
+    return heading, np.array([-np.sin(heading), np.cos(heading)])
+
+
+def add_target(scene: mujoco.MjvScene, target_xy) -> None:
+    if scene.ngeom >= scene.maxgeom:
+        return
+    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_CYLINDER, np.array([0.15, 0.0, 0.02]),
+                        np.array([target_xy[0], target_xy[1], 0.02]), np.eye(3).ravel(), np.array(TARGET_RGBA))
+    scene.ngeom += 1
