@@ -154,6 +154,8 @@ class EnvConfig:
         for name in ("pd_kp_scale", "pd_kd_scale"):
             if getattr(self, name) < 0:
                 _bad(name, getattr(self, name), ">= 0")
+        if self.pd_kd_scale < 0.5 * self.pd_kp_scale:  # less damping than that and the PD joints oscillate apart
+            _bad("pd_kd_scale", self.pd_kd_scale, f">= pd_kp_scale / 2 ({0.5 * self.pd_kp_scale:g})")
         if self.rsi_grid_hz < 1:
             _bad("rsi_grid_hz", self.rsi_grid_hz, ">= 1")
         if self.amp_num_frames < 1:

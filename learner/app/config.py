@@ -12,6 +12,7 @@ from typing import Any, Mapping, Sequence
 from actors.env_config import EnvConfig
 from balancer import BalancerConfig
 from learner.amp import AMPConfig
+from learner.app.config_ranges import out_of_range
 from learner.app.files import write_atomic
 from learner.ppo import PPOConfig
 from nets.networks import ACTIVATIONS
@@ -28,7 +29,7 @@ NECK = ("neck_x", "neck_y", "neck_z")
 
 #: Run fields that say where a run is hosted and watched and how it handles failures, not what it
 #: computes: a resumed run, an evaluated or exported one and an experiment's run folder may differ in them.
-HOSTING_FIELDS = ("out", "address", "metrics_port", "status_every", "connect_timeout", "device",
+HOSTING_FIELDS = ("out", "address", "metrics_port", "tensorboard", "status_every", "connect_timeout", "device",
                   "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "learner_placement")
 
 
@@ -94,6 +95,8 @@ class RunConfig:
     out: str = "runs/walk-phased"
     address: str | None = None
     metrics_port: int | None = None
+    # TensorBoard event files of metrics.jsonl's fields in DIR/tensorboard/ (learner/app/tensorboard_log.py).
+    tensorboard: bool = True
     overlap: bool = False
     checkpoint_every: int = 25
     learner_threads: int = 1
@@ -134,6 +137,8 @@ class RunConfig:
             raise ConfigError(f"run.motion = {self.motion!r}: expected a clip name or path")
         if self.metrics_port is not None and not (0 <= self.metrics_port <= 65534):
             raise ConfigError(f"run.metrics_port = {self.metrics_port!r}: expected 0..65534 (0 = any free port)")
+        if not isinstance(self.tensorboard, bool):
+            raise ConfigError(f"run.tensorboard = {self.tensorboard!r}: expected true or false")
 
     @property
     def transitions_per_iteration(self) -> int:
@@ -152,9 +157,18 @@ class TrainConfig:
     balancer: BalancerConfig = field(default_factory=BalancerConfig)
 
     def validate(self) -> "TrainConfig":
-        """Cross-section checks (each section validated itself when it was built)."""
+        """Every numeric setting within its declared range (config_ranges.RANGES), and cross-section
+        checks (each section validated itself when it was built)."""
         if self.preset not in PRESETS:
             raise ConfigError(f"preset = {self.preset!r}: expected one of {PRESETS}")
+        for name in ("run", "env", "network", "ppo", "amp", "balancer"):
+            problem = out_of_range(name, getattr(self, name))
+            if problem:
+                raise ConfigError(problem)
+        batch = self.run.envs_per_actor * self.run.horizon
+        if batch > self.balancer.max_count:
+            raise ConfigError(f"run.envs_per_actor x run.horizon = {batch}: one actor's batch is over "
+                              f"balancer.max_count = {self.balancer.max_count}, whose reports the balancer refuses")
         if tuple(self.env.motions) != (self.run.motion,):
             raise ConfigError(f"env.motions = {self.env.motions!r} does not match run.motion = {self.run.motion!r}")
         if self.balancer.total_steps != self.run.iterations:
