@@ -196,9 +196,9 @@ class RolloutWorker:
             if trunc_buf.any():
                 final_values[trunc_buf] = policy.value(obs_norm.normalize(final_obs[trunc_buf])).numpy()
             last_values = policy.value(obs_norm.normalize(obs)).numpy().astype(np.float32)
-        if not (np.all(np.isfinite(style)) and np.all(np.isfinite(task_buf))):
-            raise FloatingPointError(f"actor {self.actor_id}: non-finite rewards under policy version "
-                                     f"{policy_version}")
+        _check_finite(self.actor_id, policy_version, (
+            ("observation", obs_buf), ("action", act_buf), ("AMP observation", amp_buf), ("task reward", task_buf),
+            ("value", val_buf), ("style reward", style), ("final value", final_values), ("last value", last_values)))
 
         self.seq += 1
         payload = {
@@ -217,6 +217,17 @@ class RolloutWorker:
         balancer = self._balancer_handle()
         ack = balancer.report.remote(report) if balancer is not None else None
         return Sample(data, report, ack)
+
+
+def _check_finite(actor_id: str, policy_version: int, arrays) -> None:
+    """FloatingPointError naming the first of ``(name, array)`` (in the order they are computed) that
+    holds a NaN or infinity, and where (control step, env) it first does."""
+    for name, array in arrays:
+        if not np.isfinite(array).all():
+            t, *rest = np.argwhere(~np.isfinite(array))[0]
+            where = f"control step {t}, env {rest[0]}" if rest else f"env {t}"
+            raise FloatingPointError(f"actor {actor_id}: non-finite {name} at {where} of the batch sampled "
+                                     f"under policy version {policy_version}")
 
 
 RolloutActor = ray.remote(num_cpus=1)(RolloutWorker)

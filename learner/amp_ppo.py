@@ -2,6 +2,7 @@
 update and the discriminator update, with the normalisers of every policy version a batch may carry."""
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -115,6 +116,24 @@ class AMPPPO:
             "policy_lag": float(self.policy_version - 1 - batch_version),
         }
 
+    def first_non_finite(self, stats: dict[str, float] | None = None) -> str | None:
+        """The first of an update's losses (``stats``), then of the networks' parameters and the
+        normalisers' statistics, that is NaN or infinite, named; None when all are finite. Other stats may
+        be NaN by definition (the explained variance of constant returns)."""
+        for key in _LOSS_STATS:
+            value = (stats or {}).get(key)
+            if isinstance(value, float) and not math.isfinite(value):
+                return f"{key} = {value}"
+        for owner, module in (("policy/value", self.actor_critic), ("discriminator", self.discriminator)):
+            for name, param in module.named_parameters():
+                if not torch.isfinite(param).all():
+                    return f"{owner} parameter {name}"
+        for owner, norm in (("observation", self.obs_norm), ("AMP observation", self.amp_norm)):
+            for key, value in norm.state_dict().items():
+                if not np.isfinite(value).all():
+                    return f"{owner} normaliser {key}"
+        return None
+
     def state_dict(self) -> dict[str, Any]:
         """The algorithm's whole state (``policy_version``, ``ppo``, ``amp``, ``obs_norm``, ``amp_norm``,
         ``rng``), arrays as tensors, for ``torch.save(weights_only=True)``."""
@@ -139,6 +158,10 @@ class AMPPPO:
         self.policy_version = int(state["policy_version"])
         self._norms = {}
         self._keep_normalizers()
+
+
+#: The update's stats that are finite whenever its inputs and parameters are.
+_LOSS_STATS = ("policy_loss", "value_loss", "approx_kl", "disc_loss", "grad_penalty")
 
 
 def _tensors(state: dict) -> dict:

@@ -238,3 +238,38 @@ def test_ctrl_c_finishes_the_step_and_checkpoints(tmp_path):
     assert 5 <= steps < 500
     assert latest_checkpoint(out).name == f"step-{steps:07d}.pt"   # saved at the last finished step
     assert load_checkpoint(latest_checkpoint(out))["step"] == steps
+
+
+def test_a_second_ctrl_c_aborts_with_one_line_and_keeps_the_checkpoints(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from learner.app.checkpoint import list_checkpoints
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "phased-amp"), "train", "--iterations", "500",
+                             "--envs-per-actor", "4", "--horizon", "16", "--set", "run.checkpoint_every=2",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(list_checkpoints(out)) < 2:
+            time.sleep(0.1)
+        saved = {p.name: p.read_bytes() for p in list_checkpoints(out)}
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr[-3000:]
+    assert "Traceback" not in stderr + stdout and "KeyboardInterrupt" not in stderr + stdout, stderr[-3000:]
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "aborted by Ctrl-C" in lines[0] and "--resume" in lines[0], stderr
+    assert len(saved) >= 2
+    for name, data in saved.items():  # written before the abort: kept (or rotated out by a newer one)
+        path = out / "checkpoints" / name
+        assert not path.exists() or path.read_bytes() == data
+    assert load_checkpoint(latest_checkpoint(out))["step"] >= 2

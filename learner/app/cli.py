@@ -2,7 +2,8 @@
 
 Sub-commands: `motions` lists the shipped reference clips, `bench` runs the shipped benchmarks,
 `train` runs AMP training (local Ray by default, a cluster with --address), `eval` scores a run,
-`diagnose` shows what tells its motion from the clip, `experiment` trains, judges and tabulates a grid of runs.
+`diagnose` shows what tells its motion from the clip, `experiment` trains, judges and tabulates a grid of runs,
+`export-tensorboard` writes TensorBoard event files for existing runs.
 Each sub-command imports only what it needs, so `phased-amp motions` starts in well under a second.
 """
 from __future__ import annotations
@@ -63,13 +64,15 @@ def _train_config(args: argparse.Namespace):
         if given or args.preset != "default":
             raise ConfigError(f"--resume continues {run_dir} with its saved config.json; drop "
                               f"{', '.join(given + (['--preset'] if args.preset != 'default' else []))} "
-                              f"(only --address, --metrics-port, --connect-timeout and --device may change)")
+                              f"(only --address, --metrics-port, --no-tensorboard, --connect-timeout and --device "
+                              f"may change)")
         saved = run_dir / "config.json"
         if not saved.is_file():
             raise ConfigError(f"--resume: {saved} does not exist (nothing to resume)")
         config = TrainConfig.load(saved)
         # Where and how the resumed run is watched may change; what it computes may not.
         config.run.address, config.run.metrics_port = args.address, args.metrics_port
+        config.run.tensorboard = args.tensorboard is None  # as the resuming command says, like the port
         changes = {k: v for k, v in (("connect_timeout", args.connect_timeout), ("device", args.device)) if v is not None}
         if changes:  # through the dataclass again, which validates them
             config.run = dataclasses.replace(config.run, **changes)
@@ -80,7 +83,7 @@ def _train_config(args: argparse.Namespace):
         "out": str(run_dir), "address": args.address, "metrics_port": args.metrics_port,
         "overlap": args.overlap, "learner_threads": args.learner_threads, "schedule": args.schedule, "alpha": args.alpha,
         "update_interval": args.update_interval, "connect_timeout": args.connect_timeout,
-        "device": args.device}.items() if v is not None}
+        "device": args.device, "tensorboard": args.tensorboard}.items() if v is not None}
     config = preset_config(args.preset, **overrides)
     if args.style_form:
         config.amp.form = args.style_form
@@ -91,11 +94,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from learner.app.config import ConfigError
     from learner.app.checkpoint import CheckpointError, list_checkpoints
     from learner.app.cli_checks import check_train_start, write_error_line
+    from learner.app.run_lock import check_run_folder_free
+    from learner.app.tensorboard_log import TENSORBOARD_DIR, check_event_folder
 
     try:
         config = _train_config(args)
         run_dir = Path(config.run.out if not args.resume else args.out)
         check_train_start(config, run_dir)
+        check_run_folder_free(run_dir)  # the lock itself is taken where the folder is written (Trainer)
+        if config.run.tensorboard:
+            check_event_folder(run_dir / TENSORBOARD_DIR)
         if not args.resume and list_checkpoints(run_dir):
             raise ConfigError(f"{run_dir} already holds a run with checkpoints: pass --resume to continue it, "
                               f"or choose another --out")
@@ -122,6 +130,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
         raise
+    if summary.get("non_finite"):
+        saved = list_checkpoints(run_dir)
+        print(f"phased-amp train: stopped: {summary['non_finite']}; nothing of that step was written, the last good "
+              f"checkpoint is {saved[-1] if saved else 'none (the run had not saved one yet)'}", file=sys.stderr)
+        return 3
     if summary["gave_up"]:
         print(f"phased-amp train: {summary['gave_up']}; continue with `phased-amp train --resume --out {run_dir}`",
               file=sys.stderr)
@@ -201,6 +214,24 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_play(args: argparse.Namespace) -> int:
+    from learner.app.checkpoint import CheckpointError
+    from learner.app.cli_checks import check_seconds, check_seed
+    from learner.app.config import ConfigError
+    from learner.app.play import check_viewer_environment, play_run
+
+    try:
+        check_seed(args.seed)
+        if args.seconds is not None:
+            check_seconds(args.seconds)
+        check_viewer_environment()  # before anything imports mujoco
+        result = play_run(Path(args.run), seconds=args.seconds, seed=args.seed)
+    except (CheckpointError, ConfigError) as exc:
+        print(f"phased-amp play: {exc}", file=sys.stderr)
+        return 2
+    return 130 if result["interrupted"] else 0
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from learner.app.checkpoint import CheckpointError, export_policy
     from learner.app.cli_checks import check_writable_folder
@@ -213,6 +244,21 @@ def _cmd_export(args: argparse.Namespace) -> int:
         print(f"phased-amp export: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) and the run's files beside it in {args.out}")
+    return 0
+
+
+def _cmd_export_tensorboard(args: argparse.Namespace) -> int:
+    from learner.app.config import ConfigError
+    from learner.app.tensorboard_log import export_tensorboard
+
+    try:
+        written = export_tensorboard([Path(r) for r in args.run], Path(args.out))
+    except (ConfigError, OSError) as exc:
+        print(f"phased-amp export-tensorboard: {exc}", file=sys.stderr)
+        return 2
+    for source, folder, steps in written:
+        print(f"wrote {folder}: {steps} steps from {source}")
+    print(f"view them with: tensorboard --logdir {args.out}")
     return 0
 
 
@@ -273,7 +319,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_motions)
 
     p = sub.add_parser("bench", help="run the shipped benchmarks (ratios measured side by side)")
-    p.add_argument("part", nargs="?", default="all", choices=("motions", "actors", "balancer", "learner", "all"))
+    p.add_argument("part", nargs="?", default="all",
+                   choices=("motions", "actors", "balancer", "learner", "tensorboard", "all"))
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
     p.set_defaults(func=_cmd_bench)
@@ -290,10 +337,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reference", action="store_true", help="leave the reference clip out of the picture")
     p.set_defaults(func=_cmd_render)
 
+    p = sub.add_parser("play", help="watch a run's policy live in MuJoCo's viewer (needs a display); the "
+                                    "keyboard moves its target")
+    p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
+    p.add_argument("--seconds", type=float, default=None, help="close the viewer after this many wall seconds "
+                                                               "(default: when its window is closed)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode's start and targets")
+    p.set_defaults(func=_cmd_play)
+
     p = sub.add_parser("export", help="write a run's policy (no training state) to a small folder eval/render read")
     p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
-    p.add_argument("--out", required=True, help="folder to write (config.json, checkpoints/, metrics, plots)")
+    p.add_argument("--out", required=True, help="folder to write (config.json, checkpoints/, metrics, plots): "
+                                                "new, empty, or an earlier export, which it replaces")
     p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("export-tensorboard", help="write TensorBoard event files for existing runs from their "
+                                                  "metrics.jsonl (.gz) or curves.csv")
+    p.add_argument("--run", required=True, nargs="+", action="extend", metavar="DIR",
+                   help="run folders (train's, an export's or an experiment's); each becomes OUT/<its name>/")
+    p.add_argument("--out", default="runs/tensorboard", help="TensorBoard log folder (default runs/tensorboard)")
+    p.set_defaults(func=_cmd_export_tensorboard)
 
     p = sub.add_parser("diagnose", help="what tells a run's motion from its clip: discriminator view and "
                                         "per-feature separability of fresh rollouts")
@@ -327,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds to wait for the cluster at --address before giving up (default 30)")
     p.add_argument("--metrics-port", type=int, default=None,
                    help="serve Prometheus metrics on this port (balancer on port + 1)")
+    p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false", default=None,
+                   help="write no TensorBoard event files (default: DIR/tensorboard/, every metrics.jsonl field)")
     p.add_argument("--overlap", action="store_true", default=None,
                    help="actors sample the next batch while the learner updates (policy lag 1)")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
@@ -367,7 +432,13 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     args.argv = argv
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:  # a second Ctrl-C during train (the first finishes the step), or any in others
+        resume = (f"; continue with `phased-amp train --resume --out {args.out}`"
+                  if args.command == "train" and getattr(args, "out", None) else "")
+        print(f"phased-amp {args.command}: aborted by Ctrl-C; files already written are kept{resume}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import torch
 from actors.batch import motion_library
 from actors.env import HumanoidEnv
 from actors.ray_setup import ClusterUnreachable, start_ray
+from balancer import BalancerError
 from balancer.client import BalancerClient
 from learner.amp_ppo import AMPPPO
 from learner.app.checkpoint import CheckpointError, list_checkpoints, save_checkpoint, to_numpy_tree, to_torch_tree
@@ -24,6 +25,8 @@ from learner.app.files import write_atomic
 from learner.app.monitoring import RunMetrics
 from learner.app.rollout_pool import ActorFailure, RolloutPool
 from learner.app.run_folder import drop_metrics_from, read_resume_state, write_endpoints, write_run_folder
+from learner.app.run_lock import lock_run_folder
+from learner.app.tensorboard_log import TENSORBOARD_DIR
 from nets.networks import ActorCritic, Discriminator
 from protocol.messages import make_codec
 from protocol.records import ReportAck, Weights
@@ -47,6 +50,9 @@ class Trainer:
     (keeping the moving averages of the batch it saw first). Restarts are counted
     (``actor_restarts``); more than ``run.max_actor_restarts`` within ``run.actor_restart_window``
     steps stop the run after a checkpoint (:class:`ActorFailure` if even the step cannot finish).
+
+    From the cluster's answer to ``close`` the process holds the run folder's lock
+    (:mod:`learner.app.run_lock`): a folder another process trains in is RunFolderBusy, nothing written.
     """
 
     def __init__(self, config: TrainConfig, run_dir: Path, resume: bool = False, quiet: bool = False):
@@ -64,6 +70,16 @@ class Trainer:
                                        connect_timeout=rc.connect_timeout)
         except ClusterUnreachable as exc:
             raise ConfigError(str(exc)) from None
+        self._folder_lock = lock_run_folder(self.run_dir)  # RunFolderBusy if another process trains there
+        try:
+            self._build(config, resume_state)
+        except BaseException:
+            self._folder_lock.release()
+            raise
+
+    def _build(self, config: TrainConfig, resume_state: dict[str, Any] | None) -> None:
+        """The part of ``__init__`` that writes the run folder, its lock held."""
+        rc, net = config.run, config.network
         write_run_folder(self.run_dir, config)
         namespace = ray.get_runtime_context().namespace
 
@@ -80,10 +96,13 @@ class Trainer:
 
         name = f"phased-amp-balancer-{os.getpid()}-{id(self)}"
         self._name, self._namespace = name, namespace
-        self.balancer = BalancerClient(
-            config.balancer, name, namespace, state=resume_state["balancer"] if resume_state else None,
-            metrics_port=None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1),
-            on_restart=self._balancer_restarted)
+        try:
+            self.balancer = BalancerClient(
+                config.balancer, name, namespace, state=resume_state["balancer"] if resume_state else None,
+                metrics_port=None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1),
+                on_restart=self._balancer_restarted)
+        except BalancerError as exc:  # the config is validated already: it is the checkpoint's state
+            raise CheckpointError(f"{self.run_dir}: the balancer state in the checkpoint does not fit: {exc}") from None
         try:
             self.pool = RolloutPool(config, name, namespace, current_step=lambda: self.step,
                                     on_restart=self._actor_restarted)
@@ -94,7 +113,9 @@ class Trainer:
 
         drop_metrics_from(self.run_dir / "metrics.jsonl", self.step)
         try:
-            self.metrics = RunMetrics(self.run_dir / "metrics.jsonl", metrics_port=rc.metrics_port)
+            self.metrics = RunMetrics(self.run_dir / "metrics.jsonl", metrics_port=rc.metrics_port,
+                                      tensorboard_dir=self.run_dir / TENSORBOARD_DIR if rc.tensorboard else None,
+                                      first_step=self.step)
         except OSError as exc:
             raise ConfigError(f"run.metrics_port = {rc.metrics_port}: cannot serve metrics there ({exc})") from exc
         self._write_endpoints()
@@ -158,7 +179,10 @@ class Trainer:
 
         Ctrl-C (SIGINT) or SIGTERM does not interrupt a step: the step in progress finishes, a
         checkpoint is written, and the summary says ``interrupted`` (``signal``: its number). Too many
-        actor restarts end the run the same way, with ``gave_up`` saying why. Balancer calls happen in
+        actor restarts end the run the same way, with ``gave_up`` saying why. A NaN or infinity in a batch,
+        or in the learner's losses, parameters or normalisers after an update, stops the run before
+        anything of that step is logged or saved, with ``non_finite`` naming the first such quantity (the
+        newest checkpoint stays the last good one). Balancer calls happen in
         the same order with and without overlap: ``step(s)``, then the reports of batch ``s``, then
         ``step(s + 1)``.
         """
@@ -167,7 +191,7 @@ class Trainer:
         pending, next_weights = None, None
         start_time = time.perf_counter()
         last = None
-        stopped_by, gave_up = None, None
+        stopped_by, gave_up, non_finite = None, None, None
         with _deferred_stop_signals() as stop_signal:
             try:
                 while self.step < until:
@@ -177,7 +201,11 @@ class Trainer:
                         pending = self._submit(self._broadcast(weights, self.step))
                     else:
                         weights = next_weights  # published before this batch was sampled
-                    batches, ack = self._collect(pending)  # ack: the MAs after exactly the reports of batches <= step
+                    try:  # ack: the MAs after exactly the reports of batches <= step
+                        batches, ack = self._collect(pending)
+                    except FloatingPointError as exc:  # an actor's batch (RayTaskError takes its cause's type)
+                        non_finite = str(getattr(exc, "cause", None) or exc).strip().splitlines()[-1]
+                        break
                     pending = None
                     too_many_restarts = self.pool.too_many_restarts()
                     ends_with_save = ((self.step + 1) % cfg.run.checkpoint_every == 0 or self.step + 1 == until
@@ -190,6 +218,10 @@ class Trainer:
                     t_learn = time.perf_counter()
                     stats = self.algorithm.update(batches, weights)
                     learner_seconds = time.perf_counter() - t_learn
+                    problem = self.algorithm.first_non_finite(stats)
+                    if problem is not None:  # neither logged nor saved: the last checkpoint stays the newest
+                        non_finite = f"the learner's {problem} is non-finite after the update of step {self.step}"
+                        break
                     n = sum(b["task_rewards"].size for b in batches)
                     self.env_steps += n
                     dt = time.perf_counter() - t0
@@ -229,8 +261,8 @@ class Trainer:
         summary = {"steps": self.step, "env_steps": self.env_steps,
                    "wall_seconds": time.perf_counter() - start_time, "final": last,
                    "endpoints": self.endpoints, "interrupted": stopped_by is not None, "signal": stopped_by,
-                   "gave_up": gave_up, "actor_restarts": sum(self.pool.restarts)}
-        if self.step >= cfg.run.iterations and last is not None and gave_up is None:
+                   "gave_up": gave_up, "non_finite": non_finite, "actor_restarts": sum(self.pool.restarts)}
+        if self.step >= cfg.run.iterations and last is not None and gave_up is None and non_finite is None:
             write_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
         return summary
 
@@ -248,6 +280,10 @@ class Trainer:
             actor_states = to_numpy_tree(state["actors"])
         except (KeyError, ValueError, RuntimeError, TypeError) as exc:
             raise CheckpointError(f"{self.run_dir}: checkpoint does not fit this run: {exc}") from exc
+        problem = self.algorithm.first_non_finite()
+        if problem is not None:
+            raise CheckpointError(f"{self.run_dir}: the checkpoint of step {state['step']} holds a non-finite "
+                                  f"{problem}: it cannot be trained on")
         k = len(self.pool.actors)
         if len(actor_states) != k:
             raise CheckpointError(f"{self.run_dir}: checkpoint has {len(actor_states)} actors, run has {k}")
@@ -265,11 +301,14 @@ class Trainer:
         self.step, self.env_steps = int(state["step"]), int(state["env_steps"])
 
     def close(self) -> None:
-        self.metrics.close()
-        self.pool.kill()
-        self.balancer.close()
-        if self._owns_ray:
-            ray.shutdown()
+        try:
+            self.metrics.close()
+            self.pool.kill()
+            self.balancer.close()
+            if self._owns_ray:
+                ray.shutdown()
+        finally:
+            self._folder_lock.release()
 
 
 def _episode_stats(batches: list[dict]) -> dict[str, float]:
