@@ -13,14 +13,15 @@ from protocol.records_io import from_plain_dict, to_plain_dict
 
 SCHEDULES = ("fixed", "ema", "phased")
 
-_FLOAT_FIELDS = ("alpha", "w_min", "w_max", "warmup_end", "transition_end", "fixed_task_weight")
 #: Bounds on what callers may send: they decide what is accepted, not what the weights are, so they are
 #: left out of the fingerprint (a state saved under other limits loads if it is within these).
-LIMIT_FIELDS = ("max_actor_id_chars", "max_actors", "max_count", "max_seq", "max_seq_jump", "max_message_bytes")
+LIMIT_FIELDS = ("max_actor_id_chars", "max_actors", "max_count", "max_seq", "max_seq_jump", "max_message_bytes",
+                "max_magnitude")
+_FLOAT_FIELDS = ("alpha", "w_min", "w_max", "warmup_end", "transition_end", "fixed_task_weight", "max_magnitude")
 #: Fields added after states were first saved: in the fingerprint only away from their defaults, so that
 #: those states keep loading.
 LATER_FIELDS = ("apply_weights", "fixed_task_weight")
-_INT_FIELDS = ("update_interval", "total_steps", *LIMIT_FIELDS)
+_INT_FIELDS = ("update_interval", "total_steps", *(f for f in LIMIT_FIELDS if f not in _FLOAT_FIELDS))
 
 #: Every int the balancer takes, keeps or publishes (steps, counts, seqs, totals) stays at or below this
 #: (the next refresh step at most one update_interval above): exact as a float64, so JSON readers and
@@ -73,6 +74,13 @@ class BalancerConfig:
                      later reports "duplicates" for more than this many of them.
     max_message_bytes: bytes of one encoded report (default 4096; one with the longest id takes at most
                      REPORT_BYTES_BESIDES_ID + 4 * max_actor_id_chars), checked before it is unpacked.
+    max_magnitude:   highest mean |r_task| and mean |r_style| of one report (default 1e6, > 0). This
+                     project's rewards are per transition in [0, 1] (the task reward, the lsgan style
+                     reward) or [0, 9.21] (the bce one), so 1e6 leaves users' own reward scales a wide
+                     margin. One report at M moves an MA by (1 - alpha) M, which then decays by alpha
+                     per report, so the reports it holds the weights for grow only with log(M) / -log(alpha):
+                     a wide bound costs little, while an absurd finite value (1e308) would hold them for
+                     thousands of reports.
 
     Every int field is at most INT_LIMIT (2**53 - 1), so states stay exact in JSON and msgpack.
 
@@ -94,6 +102,7 @@ class BalancerConfig:
     max_seq: int = INT_LIMIT
     max_seq_jump: int = 1024
     max_message_bytes: int = 4096
+    max_magnitude: float = 1e6
     apply_weights: bool = True
     fixed_task_weight: float = 0.5
 
@@ -131,6 +140,8 @@ class BalancerConfig:
 
         if not isinstance(self.apply_weights, bool):
             raise bad("apply_weights", "must be true or false")
+        if not self.max_magnitude > 0.0:
+            raise bad("max_magnitude", "must be > 0")
         if not 0.0 < self.fixed_task_weight < 1.0:
             raise bad("fixed_task_weight", "must satisfy 0 < fixed_task_weight < 1")
         if not 0.0 < self.alpha < 1.0:

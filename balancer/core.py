@@ -90,10 +90,12 @@ class RewardBalancer:
       fixed schedule). That is the published `scheduled_task`/`_style`; the
       weights to apply (`task`/`style`) are the same, or 0.5 / 0.5 with
       `config.apply_weights` off (the schedule observed, not applied).
-    - A rejected report (NaN, infinite, negative, count < 1 or over
-      `config.max_count`, a `transitions_reported` that would pass 2**53 - 1,
-      wrong types incl. bool) raises a clear BalancerError (subclass ValueError)
-      and leaves the state exactly as it was.
+    - A rejected report (NaN, infinite, negative, a magnitude over
+      `config.max_magnitude`, count < 1 or over `config.max_count`, a
+      `transitions_reported` that would pass 2**53 - 1, wrong types incl. bool)
+      raises a clear BalancerError (subclass ValueError; BalancerLimitError for
+      the limits) and leaves the state exactly as it was. The MAs stay within
+      `[0, max_magnitude]`, and a saved state whose MAs are not is refused.
 
     Choices made here:
 
@@ -190,6 +192,11 @@ class RewardBalancer:
             raise BalancerError(f"task must be >= 0 (a mean |r|), got {t!r}")
         if s < 0.0:
             raise BalancerError(f"style must be >= 0 (a mean |r|), got {s!r}")
+        limit = self._cfg.max_magnitude
+        for name, value in (("task", t), ("style", s)):
+            if value > limit:
+                raise BalancerLimitError(f"{name} {value!r} is over the limit BalancerConfig.max_magnitude="
+                                         f"{limit!r}")
         if n < 1:
             raise BalancerError(f"count must be >= 1, got {n}")
         if n > self._cfg.max_count:
@@ -206,9 +213,11 @@ class RewardBalancer:
         if self._reports == 0:
             self._ma_task, self._ma_style = t, s
         else:
-            a = self._cfg.alpha
-            self._ma_task = a * self._ma_task + (1.0 - a) * t
-            self._ma_style = a * self._ma_style + (1.0 - a) * s
+            a, limit = self._cfg.alpha, self._cfg.max_magnitude
+            # A weighted mean of values <= limit is <= limit; the min only undoes rounding, so that a
+            # state saved here always loads under the same limit.
+            self._ma_task = min(a * self._ma_task + (1.0 - a) * t, limit)
+            self._ma_style = min(a * self._ma_style + (1.0 - a) * s, limit)
         self._reports += 1
         self._transitions += n
 
@@ -309,6 +318,9 @@ class RewardBalancer:
               f"config_fingerprint {v['config_fingerprint']!r} does not match this balancer's "
               f"config ({self._cfg.fingerprint()!r})")
         check(v["ma_task"] >= 0.0 and v["ma_style"] >= 0.0, "negative moving average")
+        for key in ("ma_task", "ma_style"):
+            check(v[key] <= self._cfg.max_magnitude,
+                  f"{key} {v[key]!r} is over the limit BalancerConfig.max_magnitude={self._cfg.max_magnitude!r}")
         check(v["reports_accepted"] >= 0, "reports_accepted < 0")
         check(v["reports_accepted"] > 0 or (v["ma_task"] == 0.0 and v["ma_style"] == 0.0),
               "non-zero moving average with no reports")

@@ -16,7 +16,8 @@ PREFIX = "phased_amp_balancer"
 #: value    - well-formed, but refused by the service (empty actor_id, seq or
 #:            weights_version < 0) or by ``RewardBalancer.report`` (negative magnitude, count < 1);
 #: limit    - over one of the limits of the service's config (``balancer.config.LIMIT_FIELDS``: message bytes,
-#:            actor_id length, number of actors, count, seq and seq jump) or past 2**53 - 1;
+#:            actor_id length, number of actors, count, seq, seq jump and the task and style magnitudes)
+#:            or past 2**53 - 1;
 #: stale    - collected under weights older than the service's ``max_version_lag`` allows;
 #: internal - an unexpected error in the service itself (a bug; logged with its traceback).
 REJECT_REASONS = ("decode", "kind", "schema", "value", "limit", "stale", "internal")

@@ -116,7 +116,9 @@ class BalancerService:
     field and the limit. The message size first, before it is unpacked, then msgpack's own length
     limits while it is, so an oversized id is refused before it is copied. The state is bounded:
     at most ``max_actors`` ids of at most ``max_actor_id_chars`` characters; its ints stay below
-    2**53. Logged refusals quote at most a few hundred characters of what the caller sent.
+    2**53, its moving averages at or below ``max_magnitude`` (so one finite but huge report cannot
+    hold the weights for long). Logged refusals quote at most a few hundred characters of what the
+    caller sent.
 
     Restarts: ``state_dict()`` holds the core state, the highest seq per actor and the counters;
     ``start_balancer(..., state=...)`` starts from one. The actor is created with ``max_restarts=0``

@@ -66,7 +66,7 @@ def test_computed_is_half_before_reports_and_when_both_zero():
 
 
 def test_huge_magnitudes_do_not_overflow():
-    b = make()
+    b = make(max_magnitude=sys.float_info.max)  # the default limit refuses them (test_balancer_limits.py)
     b.report(task=1.5e308, style=1.5e308, count=1)
     assert b.computed == approx((0.5, 0.5))
 
@@ -267,7 +267,7 @@ def test_the_transition_total_stays_packable():
 def test_the_limits_are_left_out_of_the_fingerprint():
     """A state saved before the limits existed (same fingerprint) or under other limits still loads."""
     assert BalancerConfig().fingerprint() == "89f49bf0a6f962a6"  # the fingerprint without the limit fields
-    state = make(max_actors=10, max_count=5).state_dict()
+    state = make(max_actors=10, max_count=5, max_magnitude=10.0).state_dict()
     make().load_state_dict(state)
     with pytest.raises(BalancerError, match="fingerprint"):
         make(alpha=0.8).load_state_dict(state)
@@ -285,8 +285,8 @@ def test_default_config():
     assert BalancerConfig().to_dict() == dict(
         schedule="phased", alpha=0.9, w_min=0.2, w_max=5.0, warmup_end=0.2,
         transition_end=0.3, update_interval=100, total_steps=10_000, max_actor_id_chars=128, max_actors=4096,
-        max_count=2**24, max_seq=2**53 - 1, max_seq_jump=1024, max_message_bytes=4096, apply_weights=True,
-        fixed_task_weight=0.5)
+        max_count=2**24, max_seq=2**53 - 1, max_seq_jump=1024, max_message_bytes=4096, max_magnitude=1e6,
+        apply_weights=True, fixed_task_weight=0.5)
 
 
 @pytest.mark.parametrize("field,value", [
@@ -303,6 +303,7 @@ def test_default_config():
     ("update_interval", 2**70),
     ("max_actor_id_chars", 0), ("max_actors", 0), ("max_count", 0), ("max_count", 2**53), ("max_seq", 2**64 - 1),
     ("max_seq_jump", 0), ("max_seq_jump", 1.0), ("max_message_bytes", 100),
+    ("max_magnitude", 0.0), ("max_magnitude", -1.0), ("max_magnitude", math.inf), ("max_magnitude", "1e6"),
     ("fixed_task_weight", 0.0), ("fixed_task_weight", 1.0), ("fixed_task_weight", math.nan),
 ])
 def test_config_validation_names_field_and_value(field, value):

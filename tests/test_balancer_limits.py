@@ -1,14 +1,21 @@
-"""Balancer service limits (no Ray: the plain class the actor is made of): hostile reports and steps are
-refused with a line naming the field and the limit, change nothing, keep the state and the log small."""
+"""Balancer limits (the core, the plain class the service actor is made of, and the Ray actor itself):
+hostile reports and steps are refused with a line naming the field and the limit, change nothing, keep the
+state and the log small."""
 import logging
+import math
 import tracemalloc
+import uuid
 
 import msgpack
 import pytest
+import ray
+import torch
 
-from balancer import BalancerConfig, BalancerError
+from balancer import BalancerConfig, BalancerError, BalancerLimitError, RewardBalancer
 from balancer.config import INT_LIMIT, REPORT_BYTES_BESIDES_ID
-from balancer.service import BalancerService
+from balancer.service import BalancerService, start_balancer
+from learner.app.checkpoint import latest_checkpoint
+from learner.app.cli import main
 from protocol.messages import RewardReport, decode_weights, encode_report
 
 MB = 2**20
@@ -135,6 +142,113 @@ def test_the_total_of_the_counts_is_refused_past_2_53(caplog):
     state = svc.state_dict()
     assert state["balancer"]["transitions_reported"] == INT_LIMIT
     assert msgpack.unpackb(msgpack.packb(state), raw=False) == state
+
+
+# ------------------------------------------------------------------ magnitudes
+#: Mean |r_task| 0.2 and mean |r_style| 0.5 give the task weight 0.5 / 0.7 = 5/7.
+NORMAL = (0.2, 0.5)
+HUGE = 1e308  # finite, so only the magnitude limit refuses it
+EMA = BalancerConfig(schedule="ema", update_interval=1)
+
+
+@pytest.mark.parametrize("field", ["task", "style"])
+def test_a_1e308_magnitude_is_refused_and_the_weights_stay(caplog, field):
+    svc = BalancerService(EMA)
+    for seq in range(1, 4):
+        svc.report(report(seq=seq, task=NORMAL[0], style=NORMAL[1]))
+    assert decode_weights(svc.step(0)).task == pytest.approx(5 / 7)
+    log = refused(svc, report(seq=4, **{"task": NORMAL[0], "style": NORMAL[1], field: HUGE}), caplog)
+    assert f"{field} 1e+308 is over the limit BalancerConfig.max_magnitude=1000000.0" in log
+    assert log.count("\n") == 1
+    assert svc.report(report(seq=4, task=NORMAL[0], style=NORMAL[1])).outcome == "accepted"
+    assert (svc.stats()["ma_task"], svc.stats()["ma_style"]) == pytest.approx(NORMAL)
+    assert decode_weights(svc.step(1)).task == pytest.approx(5 / 7)
+
+
+def test_a_magnitude_at_the_limit_is_accepted_and_one_past_it_refused():
+    cfg = BalancerConfig(max_magnitude=1000)
+    assert cfg.max_magnitude == 1000.0 and isinstance(cfg.max_magnitude, float)
+    b = RewardBalancer(cfg)
+    above = math.nextafter(1000.0, math.inf)
+    for task, style in ((above, 0.0), (0.0, above)):
+        with pytest.raises(BalancerLimitError, match=r"over the limit BalancerConfig\.max_magnitude=1000\.0"):
+            b.report(task=task, style=style, count=1)
+    assert b.reports_accepted == 0 and (b.ma_task, b.ma_style) == (0.0, 0.0)
+    b.report(task=1000.0, style=1000, count=1)
+    assert (b.ma_task, b.ma_style) == (1000.0, 1000.0)
+    svc = BalancerService(cfg)
+    assert svc.report(report(task=1000.0, style=1000.0)).outcome == "accepted"
+    assert svc.report(report(seq=2, task=above)).outcome == "rejected:limit"
+
+
+def test_the_moving_averages_stay_within_the_limit_and_their_state_loads():
+    # alpha 0.42: 0.42 * 1e6 + 0.58 * 1e6 rounds to one ulp above 1e6
+    cfg = BalancerConfig(alpha=0.42, max_magnitude=1e6)
+    b = RewardBalancer(cfg)
+    for _ in range(3):
+        b.report(task=1e6, style=1e6, count=1)
+    assert b.ma_task <= 1e6 and b.ma_style <= 1e6
+    RewardBalancer(cfg).load_state_dict(b.state_dict())
+    svc = BalancerService(cfg)
+    for seq in (1, 2):
+        svc.report(report(seq=seq, task=1e6, style=1e6))
+    BalancerService(cfg, state=svc.state_dict())
+
+
+def test_a_saved_state_with_a_moving_average_over_the_limit_is_refused():
+    """A state saved under a higher max_magnitude (or before there was one) loads only where its moving
+    averages are within the limit: the limit is not in the fingerprint, so a higher one loads it."""
+    roomy = BalancerConfig(max_magnitude=1e308)
+    svc = BalancerService(roomy)
+    svc.report(report(seq=1, task=0.2, style=0.5))
+    svc.report(report(seq=2, task=HUGE, style=0.5))  # accepted here: it is within this limit
+    state = svc.state_dict()
+    for key in ("ma_task", "ma_style"):
+        core_state = {**state["balancer"], "ma_task": 0.2, "ma_style": 0.5, key: 1e307}
+        with pytest.raises(BalancerError, match=rf"{key} 1e\+307 is over the limit BalancerConfig\.max_magnitude="
+                                                rf"1000000\.0"):
+            RewardBalancer(BalancerConfig()).load_state_dict(core_state)
+        RewardBalancer(roomy).load_state_dict(core_state)
+    with pytest.raises(BalancerError, match="max_magnitude"):
+        BalancerService(BalancerConfig(), state=state)
+    assert BalancerService(roomy, state=state).state_dict() == state
+
+
+def test_resuming_a_checkpoint_with_a_moving_average_over_the_limit_is_one_line(ray_local, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--iterations", "2", "--actors", "1", "--envs-per-actor", "4", "--horizon", "16",
+                 "--out", str(out)]) == 0
+    checkpoint = latest_checkpoint(out)
+    state = torch.load(checkpoint, weights_only=True)
+    state["balancer"]["balancer"]["ma_task"] = 1e307  # what a 1e308 report left before there was a limit
+    torch.save(state, checkpoint)
+    written = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert main(["train", "--resume", "--out", str(out)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert "ma_task 1e+307 is over the limit BalancerConfig.max_magnitude=1000000.0" in lines[0]
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == written
+
+
+def test_the_ray_service_refuses_a_1e308_report(ray_local):
+    name = f"balancer-limits-{uuid.uuid4().hex[:8]}"
+    handle = start_balancer(EMA, name=name)
+    try:
+        assert ray.get(handle.report.remote(report(seq=1, task=NORMAL[0], style=NORMAL[1]))).outcome == "accepted"
+        assert decode_weights(ray.get(handle.step.remote(0))).task == pytest.approx(5 / 7)
+        before = ray.get(handle.state_dict.remote())
+        ack = ray.get(handle.report.remote(report(seq=2, task=HUGE, style=NORMAL[1])))
+        assert ack.outcome == "rejected:limit"
+        assert (ack.ma_task, ack.ma_style, ack.reports_accepted) == (*NORMAL, 1)
+        after = ray.get(handle.state_dict.remote())
+        assert after["balancer"] == before["balancer"] and after["seen"] == before["seen"]
+        assert after["counters"]["rejected"] == {**before["counters"]["rejected"], "limit": 1}
+        assert 'phased_amp_balancer_reports_rejected_total{reason="limit"} 1.0' in ray.get(
+            handle.metrics_text.remote())
+        assert decode_weights(ray.get(handle.step.remote(1))).task == pytest.approx(5 / 7)
+    finally:
+        ray.kill(handle, no_restart=True)
 
 
 # ------------------------------------------------------------------------ seqs
