@@ -1,6 +1,6 @@
 """RGB frames of a humanoid env for ``render()``: MuJoCo's offscreen Renderer, a camera following the
-character, the target marked. The OpenGL backend is MuJoCo's choice from ``MUJOCO_GL``, read when mujoco
-is first imported (``egl`` or ``osmesa`` render with no display)."""
+character, the target marked. The OpenGL backend is MuJoCo's from ``MUJOCO_GL``, read when mujoco is first
+imported; with no display and none set, motions.gl picks EGL or OSMesa when the package is imported."""
 from __future__ import annotations
 
 import os
@@ -8,6 +8,7 @@ import os
 import mujoco
 import numpy as np
 
+from motions.gl import say_gl_choice
 from motions.rotations import heading_angle
 
 RENDER_MODES = ("rgb_array",)
@@ -54,6 +55,7 @@ class FrameRenderer:
     def _open(self) -> mujoco.Renderer:
         vis = self.model.vis.global_
         vis.offwidth, vis.offheight = max(vis.offwidth, self.width), max(vis.offheight, self.height)
+        say_gl_choice()
         try:
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
         except Exception as err:  # the GL backends raise assorted types (ImportError, RuntimeError, GLError)

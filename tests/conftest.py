@@ -2,9 +2,7 @@
 
 import pytest
 
-from learner.app.gl import choose_gl_backend
-
-choose_gl_backend()  # offscreen rendering in the render tests; MuJoCo reads it when first imported
+import motions  # noqa: F401  (the project's GL choice, made before test modules import mujoco)
 
 
 @pytest.fixture(scope="session")

@@ -36,6 +36,25 @@ def test_check_env_passes_on_the_registered_env():
     env.close()
 
 
+def test_check_env_renders_with_no_gl_variable_and_no_display():
+    """A fresh process with neither MUJOCO_GL, PYOPENGL_PLATFORM nor a display: the project picks a working
+    offscreen backend itself before mujoco loads, so Gymnasium's render check passes."""
+    code = ("import gymnasium, warnings\n"
+            "from gymnasium.utils.env_checker import check_env\n"
+            "import actors.gym_registration as reg\n"
+            "env = gymnasium.make(reg.ENV_ID, render_mode='rgb_array', width=64, height=48)\n"
+            "warnings.simplefilter('ignore')\n"
+            "check_env(env.unwrapped)\n"
+            "env.reset(seed=0)\n"
+            "print('frame', env.render().std() > 5)\n")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split() == ["frame", "True"]
+
+
 def test_spaces_dtypes_and_the_action_bounds():
     env = HumanoidEnv(EnvConfig())
     obs_space, act_space = env.observation_space, env.action_space
@@ -74,6 +93,8 @@ def test_render_gives_rgb_frames_of_the_moving_character():
     env.reset(seed=0, options={"default_pose": False})
     first = env.render()
     assert first.shape == (60, 80, 3) and first.dtype == np.uint8 and first.std() > 5
+    sky = first[:8].astype(int)  # above the horizon: the model's light blue skybox, not black
+    assert sky.mean() > 150 and (sky[..., 2] > sky[..., 0] + 30).all()
     for _ in range(10):
         env.step(np.ones(28, dtype=np.float32))
     assert np.abs(env.render().astype(int) - first).mean() > 1  # the pose changed on screen

@@ -1,5 +1,7 @@
 """`phased-amp render` writes a valid, moving video of the shipped policy offscreen (no display), and
 `phased-amp export` writes a policy folder that eval and render read but resume refuses."""
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +16,11 @@ PRETRAINED = ROOT / "pretrained" / "walk"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(BIN / "phased-amp"), *args], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    """The command with no display and no GL variable set: it chooses the offscreen backend itself."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    return subprocess.run([str(BIN / "phased-amp"), *args], capture_output=True, text=True, timeout=300, cwd=ROOT,
+                          env=env)
 
 
 @pytest.mark.parametrize("suffix", [".mp4", ".gif"])
@@ -23,9 +29,12 @@ def test_render_writes_a_valid_moving_video(tmp_path, suffix):
     proc = _cli("render", "--run", str(PRETRAINED), "--out", str(out), "--seconds", "1", "--width", "160",
                 "--height", "120", "--fps", "15")
     assert proc.returncode == 0, proc.stderr[-3000:]
+    backend = proc.stdout.rsplit("MUJOCO_GL=", 1)[1].rstrip(")\n")
+    assert backend in ("egl", "osmesa") and f"offscreen with MUJOCO_GL={backend} " in proc.stderr
     frames = iio.imread(out)
     assert frames.shape == (16, 120, 160, 3)  # 15 fps x 1 s, and the first frame
     assert frames.std() > 5  # not a blank picture
+    assert frames[:, :20].mean() > 150  # the sky above the horizon, not black
     assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 0.5  # the character moved
     assert [p.name for p in tmp_path.iterdir()] == [out.name]  # no temporary file left
 
@@ -47,3 +56,28 @@ def test_export_writes_a_policy_that_eval_reads_and_resume_refuses(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     proc = _cli("train", "--resume", "--out", str(out))
     assert proc.returncode == 2 and "exported policy" in proc.stderr
+
+
+def test_the_sky_and_the_headlight_are_visual_only():
+    """The shipped MJCF and the same MJCF without its skybox and headlight step bit for bit alike."""
+    import mujoco
+
+    from motions.model import MODEL_PATH
+
+    shipped = MODEL_PATH.read_text()
+    plain = re.sub(r'\s*<texture name="sky"[^>]*/>', "", re.sub(r"\s*<visual>.*?</visual>", "", shipped, flags=re.S))
+    models = [mujoco.MjModel.from_xml_string(text) for text in (shipped, plain)]
+    assert models[0].ntex == models[1].ntex + 1
+    assert models[0].vis.headlight.ambient[0] > models[1].vis.headlight.ambient[0]
+    datas = [mujoco.MjData(m) for m in models]
+    rng = np.random.default_rng(0)
+    contacts = 0
+    for _ in range(300):
+        ctrl = rng.uniform(-1, 1, size=models[0].nu)
+        for model, data in zip(models, datas):
+            data.ctrl[:] = ctrl
+            mujoco.mj_step(model, data)
+        contacts += datas[0].ncon
+    assert contacts > 0  # the floor was touched
+    np.testing.assert_array_equal(datas[0].qpos, datas[1].qpos)
+    np.testing.assert_array_equal(datas[0].qvel, datas[1].qvel)

@@ -1,19 +1,5 @@
-"""The OpenGL backend of MuJoCo's offscreen renderer: MuJoCo reads ``MUJOCO_GL`` when it is imported, so the
-entry points choose it before anything imports mujoco."""
-from __future__ import annotations
+"""MuJoCo's OpenGL backend, for the application's callers: the choice is motions.gl's, made when the
+project's packages are first imported."""
+from motions.gl import choose_gl_backend, current_gl_backend, say_gl_choice
 
-import ctypes.util
-import os
-
-
-def choose_gl_backend() -> str:
-    """``MUJOCO_GL`` as set, else EGL where libEGL is found, else OSMesa (both render with no display)."""
-    backend = os.environ.get("MUJOCO_GL") or ("egl" if ctypes.util.find_library("EGL") else "osmesa")
-    os.environ["MUJOCO_GL"] = backend
-    if backend == "osmesa":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    return backend
-
-
-def current_gl_backend() -> str:
-    return os.environ.get("MUJOCO_GL", "")
+__all__ = ["choose_gl_backend", "current_gl_backend", "say_gl_choice"]

@@ -10,7 +10,7 @@ import numpy as np
 
 from learner.app.evaluate import load_run
 from learner.app.files import write_atomic
-from learner.app.gl import current_gl_backend
+from learner.app.gl import current_gl_backend, say_gl_choice
 from learner.app.policy_playback import REFERENCE_OFFSET, PolicyPlayback, heading_and_left
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -40,6 +40,7 @@ def render_run(run_dir: Path, out: Path, *, seconds: float = 8.0, seed: int = 0,
     camera.distance, camera.elevation = 4.0, -12.0
     frames = []
     max_steps = int(round(seconds * control_hz))
+    say_gl_choice()
     with mujoco.Renderer(model, int(height), int(width)) as renderer:
         while True:
             data = run.env.data
