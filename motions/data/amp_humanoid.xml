@@ -1,10 +1,15 @@
 <!-- phased-amp copy of IsaacGymEnvs assets/mjcf/amp_humanoid.xml (BSD-3-Clause, see licenses/).
-     Changes: floor material asset added; timestep 1/120 s, implicitfast integrator; joint springs
-     and dampers moved into PD position actuators (kp = stiffness, kv = damping, ctrlrange = joint range),
-     actuators in qpos order; hip_x limits widened by 5 degrees (jog/run exceed them); no self-collision. -->
+     Changes: floor material asset added; a gradient skybox and a brighter headlight (visual only);
+     timestep 1/120 s, implicitfast integrator; joint springs and dampers moved into PD position actuators
+     (kp = stiffness, kv = damping, ctrlrange = joint range), actuators in qpos order; hip_x limits widened
+     by 5 degrees (jog/run exceed them); no self-collision. -->
 <mujoco model="humanoid">
   <statistic extent="2" center="0 0 1" />
+  <visual>
+    <headlight ambient=".3 .3 .3" diffuse=".5 .5 .5" specular=".1 .1 .1" />
+  </visual>
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1=".3 .5 .8" rgb2="1 1 1" width="64" height="384" />
     <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".2 .3 .4" width="512" height="512" mark="edge" markrgb=".2 .3 .4" />
     <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance=".2" />
   </asset>
