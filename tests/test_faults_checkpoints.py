@@ -1,10 +1,12 @@
 """Checkpoints through faults: a driver SIGKILLed mid-run resumes to exactly the uninterrupted run and
 the partial files of a killed save are removed; a corrupt newest checkpoint is skipped (saying why) by
-resume and eval; a code-executing pickle is refused with the project's own message."""
+resume and eval; a code-executing pickle is refused with the project's own message; export refuses to
+write over a run folder or anything it did not write."""
 import io
 import json
 import os
 import signal
+import shutil
 import subprocess
 import sys
 
@@ -15,6 +17,7 @@ from learner.app.checkpoint import CheckpointError, list_checkpoints, load_check
 from learner.app.cli import main
 from learner.app.config import preset_config
 from learner.app.monitoring import read_metrics
+from learner.app.run_lock import LOCK_FILE, RunFolderBusy, check_run_folder_free
 from learner.app.trainer import Trainer
 from processes import descendants, kill_all, wait_for_logged_steps
 
@@ -42,6 +45,8 @@ def test_driver_sigkill_resumes_to_the_uninterrupted_run_and_partial_saves_are_r
     try:
         wait_for_logged_steps(driver, out / "metrics.jsonl", 5)
         assert driver.poll() is None, "the run ended before it could be killed"
+        with pytest.raises(RunFolderBusy, match=f"pid {driver.pid} on "):  # it holds its folder
+            check_run_folder_free(out)
         ray_processes = descendants(driver.pid)  # its own local Ray
         driver.send_signal(signal.SIGKILL)
         driver.wait(timeout=30)
@@ -117,3 +122,39 @@ def test_a_code_executing_pickle_is_refused_with_the_projects_message(tmp_path):
     with pytest.raises(CheckpointError, match="corrupt or truncated") as caught:
         load_checkpoint(truncated)
     assert "weights_only" not in str(caught.value) and "\n" not in str(caught.value)
+
+
+def _files(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_export_refuses_a_run_folder_and_files_it_did_not_write(ray_local, tmp_path, capsys):
+    run = tmp_path / "run"
+    trainer = Trainer(preset_config("default", out=str(run), **{**RUN, "iterations": 2}), run, quiet=True)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+    other = tmp_path / "other"
+    shutil.copytree(run, other)
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "todo.txt").write_text("mine\n")
+    for target, words in ((run, "holds a training run"), (other, "holds a training run"), (notes, "todo.txt")):
+        before = _files(target)
+        capsys.readouterr()
+        assert main(["export", "--run", str(run), "--out", str(target)]) == 2, target
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"phased-amp export: {target}") and words in lines[0], lines
+        assert _files(target) == before  # checkpoint, config.json, metrics.jsonl byte for byte
+    load_checkpoint(list_checkpoints(run)[-1])  # still a training checkpoint: the run resumes
+
+    policy = tmp_path / "policy"
+    policy.mkdir()  # an empty folder
+    assert main(["export", "--run", str(run), "--out", str(policy)]) == 0
+    (exported,) = list_checkpoints(policy)
+    assert load_checkpoint(exported, policy_ok=True)["kind"] == "policy" and not (policy / LOCK_FILE).exists()
+    shutil.copy(exported, policy / "checkpoints" / "step-0000001.pt")  # an older export's policy
+    assert main(["export", "--run", str(run), "--out", str(policy)]) == 0  # over its own export: replaced
+    assert list_checkpoints(policy) == [exported]
+    assert main(["export", "--run", str(policy), "--out", str(tmp_path / "new" / "copy")]) == 0  # a new folder

@@ -27,6 +27,9 @@ EXPORTED_FILES = ("config.json", "metrics.jsonl", "summary.json", "eval.json", "
 _NAME = re.compile(r"^step-(\d{7,})\.pt$")
 #: What :func:`learner.app.files.write_atomic` leaves behind when the writer is killed mid-save.
 _PARTIAL = re.compile(r"^\.step-\d{7,}\.pt\.tmp-\d+$")
+#: The files an export writes in its folder, and what a killed export leaves of them.
+_EXPORTED_NAME = re.compile("|".join(rf"^{re.escape(n)}$|^\.{re.escape(n)}\.tmp-\d+$" for n in EXPORTED_FILES))
+_EXPORT_WRITES = "export writes only into a new or empty folder, or over an earlier export; choose another --out"
 
 
 class CheckpointError(RuntimeError):
@@ -95,8 +98,8 @@ def load_latest_checkpoint(run_dir: Path, policy_ok: bool = False,
 
 
 def remove_partial_checkpoints(run_dir: Path) -> list[Path]:
-    """Delete the temporary files of saves that were killed midway (``.step-N.pt.tmp-PID``); one run
-    writes a run folder at a time, so none of them is still being written. Returns what was removed."""
+    """Delete the temporary files of saves that were killed midway (``.step-N.pt.tmp-PID``); the caller holds
+    the run folder's lock (run_lock), so none of them is still being written. Returns what was removed."""
     folder = checkpoint_dir(run_dir)
     if not folder.is_dir():
         return []
@@ -146,11 +149,39 @@ def load_checkpoint(path: Path, policy_ok: bool = False) -> dict[str, Any]:
     return state
 
 
+def check_export_destination(out_dir: Path) -> None:
+    """CheckpointError unless ``out_dir`` is missing, empty or an earlier export: only files an export
+    writes, each checkpoint an exported policy. Export writes over nothing else."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return
+    found = list_checkpoints(out_dir)
+    for path in found:
+        name = path.relative_to(out_dir)
+        try:
+            kind = load_checkpoint(path, policy_ok=True).get("kind")
+        except CheckpointError:
+            raise CheckpointError(f"{out_dir} holds {name}, which is not an exported policy: "
+                                  f"{_EXPORT_WRITES}") from None
+        if kind != POLICY_KIND:
+            raise CheckpointError(f"{out_dir} holds a training run ({name} is a training checkpoint): {_EXPORT_WRITES}")
+    for entry in sorted(out_dir.iterdir()):
+        if entry.name == "checkpoints" and entry.is_dir():
+            stranger = next((p for p in sorted(entry.iterdir()) if p not in found and not _PARTIAL.match(p.name)), None)
+        else:
+            stranger = None if entry.is_file() and _EXPORTED_NAME.match(entry.name) else entry
+        if stranger is not None:
+            raise CheckpointError(f"{out_dir} holds {stranger.relative_to(out_dir)}, which export does not write: "
+                                  f"{_EXPORT_WRITES}")
+
+
 def export_policy(run_dir: Path, out_dir: Path) -> Path:
     """Write the latest checkpoint's policy, value function, discriminator and normalisers (no optimiser,
     replay, balancer or actor state) as ``out_dir/checkpoints/step-N.pt``, with the run's files beside
-    it; ``phased-amp eval`` and ``render`` read the folder like a run. Returns the policy file."""
+    it; ``phased-amp eval`` and ``render`` read the folder like a run. ``out_dir`` is new, empty, or an
+    earlier export, which this one replaces (:func:`check_export_destination`). Returns the policy file."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
+    check_export_destination(out_dir)
     _, state = load_latest_checkpoint(run_dir, policy_ok=True)
     policy = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": POLICY_KIND,
               "step": state["step"], "env_steps": state["env_steps"], "policy_version": state["policy_version"],
@@ -164,6 +195,11 @@ def export_policy(run_dir: Path, out_dir: Path) -> Path:
             write_atomic(out_dir / name, (run_dir / name).read_bytes())
     path = folder / f"step-{int(state['step']):07d}.pt"
     write_atomic(path, lambda f: torch.save(policy, f), check=lambda p: load_checkpoint(p, policy_ok=True))
+    for stale in [p for p in list_checkpoints(out_dir) if p != path]:  # an earlier export's policy
+        stale.unlink(missing_ok=True)
+    for name in EXPORTED_FILES:
+        if not (run_dir / name).is_file():
+            (out_dir / name).unlink(missing_ok=True)
     return path
 
 

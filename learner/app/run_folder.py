@@ -21,7 +21,8 @@ def read_resume_state(run_dir: Path, config: TrainConfig) -> dict[str, Any]:
 
 
 def write_run_folder(run_dir: Path, config: TrainConfig) -> None:
-    """Create ``run_dir``, write ``config.json`` and remove what killed saves left behind."""
+    """Write ``config.json`` and remove what killed saves left behind; the caller holds the folder's lock
+    (:func:`learner.app.run_lock.lock_run_folder`, which creates the folder)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     config.save(run_dir / "config.json")
     for partial in remove_partial_checkpoints(run_dir):

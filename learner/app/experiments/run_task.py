@@ -16,6 +16,7 @@ from learner.app.config import TrainConfig
 from learner.app.evaluate import evaluate_run
 from learner.app.files import write_atomic, write_json_atomic
 from learner.app.plots import plot_curves, read_metrics_records
+from learner.app.run_lock import lock_run_folder
 
 RESULT_FILE = "result.json"
 CURVES_FILE = "curves.csv"
@@ -77,28 +78,33 @@ def read_curves(path: Path) -> list[dict[str, Any]]:
 def train_and_evaluate(config_dict: dict, run_dir: str, identity: dict, eval_episodes: int) -> dict[str, Any]:
     """Train the run in ``run_dir`` to its last step (resuming its checkpoints if it has some), evaluate
     its policy, export it, and write ``result.json`` last; returns the result. RunFailed if the run
-    stopped early (its checkpoints stay, so the next attempt resumes it)."""
+    stopped early (its checkpoints stay, so the next attempt resumes it); RunFolderBusy if another process
+    holds the run folder (another experiment command on the same folder trains it)."""
     from learner.app.trainer import Trainer  # imported in the task's process
 
     config, folder = TrainConfig.from_dict(config_dict), Path(run_dir)
-    resume = bool(list_checkpoints(folder))
-    trainer = Trainer(config, folder, resume=resume, quiet=True)
-    try:
-        summary = trainer.train()
-    finally:
-        trainer.close()
-    if summary["gave_up"] or summary["interrupted"]:
-        raise RunFailed(f"{identity['name']}: {summary['gave_up'] or 'interrupted'} (step {summary['steps']})")
-    records = read_metrics_records(folder / "metrics.jsonl")
-    plot_curves(folder / "metrics.jsonl", folder / "curves.png", total_steps=config.run.iterations,
-                warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
-    evaluation = evaluate_run(folder, episodes=eval_episodes, seed=0)
-    export_policy(folder, folder / POLICY_DIR)
-    write_atomic(folder / CURVES_FILE, curves_csv(records))
-    result = {**identity, "resumed": resume, "training": training_summary(records, config.run.iterations),
-              "eval": evaluation}
-    write_json_atomic(folder / RESULT_FILE, result)
-    return result
+    with lock_run_folder(folder):  # the whole task: training, evaluation, export and result.json
+        finished = read_result(folder)
+        if finished is not None:  # another experiment command finished it since this one looked
+            return finished
+        resume = bool(list_checkpoints(folder))
+        trainer = Trainer(config, folder, resume=resume, quiet=True)
+        try:
+            summary = trainer.train()
+        finally:
+            trainer.close()
+        if summary["gave_up"] or summary["interrupted"]:
+            raise RunFailed(f"{identity['name']}: {summary['gave_up'] or 'interrupted'} (step {summary['steps']})")
+        records = read_metrics_records(folder / "metrics.jsonl")
+        plot_curves(folder / "metrics.jsonl", folder / "curves.png", total_steps=config.run.iterations,
+                    warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
+        evaluation = evaluate_run(folder, episodes=eval_episodes, seed=0)
+        export_policy(folder, folder / POLICY_DIR)
+        write_atomic(folder / CURVES_FILE, curves_csv(records))
+        result = {**identity, "resumed": resume, "training": training_summary(records, config.run.iterations),
+                  "eval": evaluation}
+        write_json_atomic(folder / RESULT_FILE, result)
+        return result
 
 
 #: The task: no CPU of its own, as the learner and its rollout actors take turns (synchronous sampling):
