@@ -4,6 +4,7 @@ deploy/ (cloud and on-prem) pass Ray's validator and start Ray with the project'
 import copy
 import json
 import os
+import secrets
 import subprocess
 import sys
 import time
@@ -53,6 +54,38 @@ def test_train_joins_a_running_cluster(tmp_path, free_port):
         assert [r["step"] for r in records] == [0, 1]
         assert (out / "summary.json").is_file()
         assert head.poll() is None  # the cluster outlives the training driver
+    finally:
+        head.terminate()
+        head.wait(timeout=60)
+
+
+def test_address_auto_joins_a_starting_cluster_and_a_refused_token_is_one_line(tmp_path, free_port):
+    port, agent_port = free_port(), free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    head = subprocess.Popen(
+        [str(BIN / "ray"), "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=1",
+         "--include-dashboard=false", f"--dashboard-agent-listen-port={agent_port}", "--disable-usage-stats",
+         "--block"], stdout=open(tmp_path / "head.log", "wb"), stderr=subprocess.STDOUT, env=env)
+    try:
+        # started at once: the check waits within its timeout for the head to listen and its GCS to answer
+        join = ("import ray; from actors.ray_setup import start_ray; start_ray('auto', connect_timeout=90); "
+                "print(ray.is_initialized(), ray.get_runtime_context().gcs_address)")
+        joined = subprocess.run([sys.executable, "-c", join], capture_output=True, text=True, timeout=180,
+                                env={**env, "RAY_ADDRESS": f"127.0.0.1:{port}"})
+        assert joined.returncode == 0, joined.stderr[-3000:] + (tmp_path / "head.log").read_text()[-2000:]
+        initialized, gcs = joined.stdout.split()
+        assert initialized == "True" and gcs.endswith(f":{port}")  # joined the head, not a Ray of its own
+
+        out = tmp_path / "run"
+        refused = subprocess.run(
+            [str(BIN / "phased-amp"), "train", "--address", f"127.0.0.1:{port}", "--connect-timeout", "30",
+             "--iterations", "2", "--out", str(out)], capture_output=True, text=True, timeout=120,
+            env={**env, "RAY_AUTH_TOKEN": secrets.token_hex(32)})
+        assert refused.returncode == 2, refused.stdout[-2000:] + refused.stderr[-2000:]
+        lines = refused.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"phased-amp train: --address 127.0.0.1:{port}: "), lines
+        assert "refused this client" in lines[0] and "token" in lines[0]
+        assert not out.exists()
     finally:
         head.terminate()
         head.wait(timeout=60)

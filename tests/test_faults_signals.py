@@ -1,6 +1,7 @@
 """`phased-amp train` as schedulers and operators meet it: SIGTERM checkpoints like Ctrl-C (exit 143), and an
 unreachable --address fails within --connect-timeout with one line, exit 2, before writing anything."""
 import os
+import secrets
 import signal
 import re
 import subprocess
@@ -12,10 +13,13 @@ import pytest
 
 from learner.app.checkpoint import latest_checkpoint, load_checkpoint
 from learner.app.monitoring import read_metrics
+from listeners import not_ray, ray_dials
 from processes import wait_for_logged_steps
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+# Without a token for Ray's token authentication Ray refuses before it dials; with one it dials the address.
+WITH_TOKEN = {**ENV, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
 
 
 def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
@@ -71,6 +75,72 @@ def test_address_auto_that_finds_an_unreachable_cluster_fails_within_the_connect
     assert lines == [lines[0]] and re.match(r"phased-amp train: --address auto found \S+:1, which does not answer",
                                             lines[0]), lines
     assert not out.exists() and seconds < 3 + 20
+
+
+@pytest.fixture(scope="module")
+def ray_host():
+    """The host Ray dials for 127.0.0.1: a server there gets Ray's own connections, not only the TCP check's."""
+    return ray_dials("127.0.0.1")
+
+
+def _train_at(address: str, connect_timeout: float, out: Path, env=WITH_TOKEN):
+    started = time.monotonic()
+    proc = subprocess.run([str(BIN / "phased-amp"), "train", "--address", address, "--connect-timeout",
+                           f"{connect_timeout:g}", "--iterations", "2", "--out", str(out)],
+                          capture_output=True, text=True, timeout=connect_timeout + 60, env=env)
+    return proc, time.monotonic() - started
+
+
+@pytest.mark.parametrize("kind, on", [("silent", "loopback"), ("http", "loopback"), ("silent", "ray_host"),
+                                      ("http", "ray_host"), ("closes", "ray_host")])
+def test_an_address_that_answers_but_is_not_ray_fails_within_the_connect_timeout(tmp_path, free_port, ray_host,
+                                                                                 kind, on):
+    host, port, out = ("127.0.0.1" if on == "loopback" else ray_host), free_port(), tmp_path / "run"
+    with not_ray(kind, host, port):
+        proc, seconds = _train_at(f"{host}:{port}", 3, out)
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"phased-amp train: --address {host}:{port}"), lines
+    assert "within 3 s" in lines[0] and "Traceback" not in proc.stderr
+    assert not out.exists()
+    assert seconds < 3 + 20
+    print(f"\n{kind} server on {host}:{port}, --connect-timeout 3: exit 2 after {seconds:.1f} s: {lines[0]}")
+
+
+def test_address_auto_that_finds_a_port_that_is_not_ray_fails_within_the_connect_timeout(tmp_path, free_port,
+                                                                                        ray_host):
+    port, out = free_port(), tmp_path / "run"
+    with not_ray("silent", ray_host, port):
+        proc, seconds = _train_at("auto", 3, out, env={**WITH_TOKEN, "RAY_ADDRESS": f"{ray_host}:{port}"})
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"phased-amp train: --address auto found {ray_host}:{port}, which does not answer")
+    assert not out.exists() and seconds < 3 + 20
+
+
+def test_sigterm_while_connecting_exits_at_once_leaving_no_process(tmp_path, free_port, ray_host):
+    port, out = free_port(), tmp_path / "run"
+    with not_ray("silent", ray_host, port) as listener:
+        proc = subprocess.Popen([str(BIN / "phased-amp"), "train", "--address", f"{ray_host}:{port}",
+                                 "--connect-timeout", "120", "--iterations", "2", "--out", str(out)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=WITH_TOKEN)
+        try:
+            # the TCP check's connection, then one that waits for Ray's answer
+            assert listener.wait_accepted(2, timeout=60), proc.poll()
+            time.sleep(1)
+            sent = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=60)
+            seconds = time.monotonic() - sent
+        finally:
+            proc.kill()
+        peers_gone = listener.peers_gone(timeout=10)
+    assert seconds < 5, f"exit {proc.returncode} {seconds:.1f} s after SIGTERM"
+    assert proc.returncode in (-signal.SIGTERM, 128 + signal.SIGTERM), proc.stdout.read()[-2000:]
+    assert peers_gone  # no process of the command still holds a connection to the address
+    assert not out.exists()
+    print(f"\nSIGTERM while connecting: exit {proc.returncode} {seconds:.1f} s later")
 
 
 def test_connect_timeout_is_validated(tmp_path):
