@@ -1,5 +1,5 @@
-"""``python -m benchmarks [motions|actors|balancer|learner|all] [--json FILE] [--seconds S]``: runs the
-benchmarks and prints each figure (``phased-amp bench`` calls the same :func:`main`)."""
+"""``python -m benchmarks [motions|actors|balancer|learner|tensorboard|all] [--json FILE] [--seconds S]``:
+runs the benchmarks and prints each figure (``phased-amp bench`` calls the same :func:`main`)."""
 from __future__ import annotations
 
 import argparse
@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-PARTS = ("motions", "actors", "balancer", "learner")
+PARTS = ("motions", "actors", "balancer", "learner", "tensorboard")
 
 
 def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:

@@ -1,5 +1,6 @@
-"""The learner's training metrics: one JSON line per step in ``metrics.jsonl`` and, on request, a Prometheus
-endpoint on 127.0.0.1 with the learner's figures and each rollout actor's (label ``actor``)."""
+"""The learner's training metrics: one JSON line per step in ``metrics.jsonl``, the same as TensorBoard
+scalars where asked, and, on request, a Prometheus endpoint on 127.0.0.1 with the learner's figures and
+each rollout actor's (label ``actor``)."""
 from __future__ import annotations
 
 import json
@@ -126,7 +127,8 @@ class ActorMetrics:
 
 
 class RunMetrics:
-    def __init__(self, path: Path, metrics_host: str = "127.0.0.1", metrics_port: int | None = None):
+    def __init__(self, path: Path, metrics_host: str = "127.0.0.1", metrics_port: int | None = None,
+                 tensorboard_dir: Path | None = None, first_step: int = 0):
         self.path = Path(path)
         self.registry = CollectorRegistry()
         self._gauges = {m.key: Gauge(f"{LEARNER_PREFIX}_{m.name}", m.help, registry=self.registry)
@@ -146,11 +148,22 @@ class RunMetrics:
             self._server = server
             self.address = f"{metrics_host}:{server.server_port}"
         self._file = open(self.path, "a", buffering=1)  # only once the port is ours: a failure writes nothing
+        self._tensorboard = None
+        if tensorboard_dir is not None:
+            from learner.app.tensorboard_log import TensorBoardLog
+
+            try:
+                self._tensorboard = TensorBoardLog(tensorboard_dir, first_step)
+            except Exception:  # the port and the file are given back before the error is told
+                self.close()
+                raise
 
     def log(self, record: dict[str, Any], batches: Iterable[dict[str, Any]] = ()) -> None:
         """Write one step's record; export it and the step's decoded trajectory batches (per actor)."""
         clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
         self._file.write(json.dumps(clean, sort_keys=True) + "\n")
+        if self._tensorboard is not None:
+            self._tensorboard.write(clean)
         for key, gauge in self._gauges.items():
             value = _number(record.get(key))
             if value is not None:
@@ -177,6 +190,9 @@ class RunMetrics:
 
     def close(self) -> None:
         self._file.close()
+        if self._tensorboard is not None:
+            self._tensorboard.close()
+            self._tensorboard = None
         if self._server is not None:
             self._server.shutdown()
             self._server.server_close()
