@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench venv clean prometheus gl gpu-check
+.PHONY: run test bench venv clean prometheus gl xvfb gpu-check
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -51,7 +51,14 @@ prometheus:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends prometheus >/dev/null; }
 
-test: $(STAMP) prometheus gl
+# The viewer's test (phased-amp play) runs it on a virtual X server and takes screenshots there.
+xvfb:
+	@command -v Xvfb >/dev/null && command -v xwd >/dev/null && command -v xdotool >/dev/null || { \
+	  echo "installing Debian's xvfb, x11-apps and xdotool (needed by the viewer's test)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends xvfb x11-apps xdotool libgl1-mesa-dri >/dev/null; }
+
+test: $(STAMP) prometheus gl xvfb
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: $(STAMP)

@@ -260,6 +260,17 @@ class HumanoidBatch:
         self.obs[i, :self.frame_size] = history[-1]
         self.obs[i, self.frame_size:] = task.heading_frame_scalar(tx - x, ty - y, heading)
 
+    def set_target(self, i: int, target_xy) -> None:
+        """Move env i's current target to ``target_xy`` (world x, y) mid-episode and rewrite the target part
+        of its observation, so the next action already sees it (reaching it replaces it as any target)."""
+        tx, ty = (float(v) for v in target_xy)
+        if not (math.isfinite(tx) and math.isfinite(ty)):
+            raise ValueError(f"target_xy must be finite, got {(tx, ty)}")
+        heading = root_heading(self.xmat[i, self.root_id])
+        self.targets[i] = (tx, ty)
+        self.obs[i, self.frame_size:] = task.heading_frame_scalar(tx - float(self.qpos[i, 0]),
+                                                                  ty - float(self.qpos[i, 1]), heading)
+
     # --------------------------------------------------------------- stepping
     def step(self, actions: np.ndarray):
         """Advance every env by one control step.

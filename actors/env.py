@@ -89,6 +89,12 @@ class HumanoidEnv(gymnasium.Env):
         """The normalised action whose PD targets are ``joint_targets`` (28 angles, qpos order)."""
         return self._batch.actions.actions_for_targets(joint_targets)
 
+    def set_target(self, target_xy) -> np.ndarray:
+        """Move the current target to ``target_xy`` (world x, y) mid-episode; returns the observation with
+        the new target in it (the one the next action should see). See HumanoidBatch.set_target."""
+        self._batch.set_target(0, target_xy)
+        return self._batch.obs[0].copy()
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; ``seed`` re-seeds the env's generator (as ``np.random.default_rng(seed)``).
         ``options``: ``default_pose`` (bool), ``clip_id`` / ``time`` (exact reference frame), ``qpos`` /
