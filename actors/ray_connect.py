@@ -51,32 +51,26 @@ def find_auto_address() -> str:
 
 def check_cluster(address: str, timeout: float) -> str:
     """The address to give ``ray.init`` once a Ray cluster answers at ``address`` (``auto`` or
-    [ray://]HOST:PORT) within ``timeout`` seconds; :class:`ClusterUnreachable` otherwise. Checked where Ray
-    connects (it replaces a loopback host by this machine's address): first that the port accepts a TCP
-    connection (retried: a head that is starting may not listen yet), then that Ray's GCS answers there. A
-    ray:// address leads to a Ray Client server, not to a GCS: only its TCP port is checked."""
+    [ray://]HOST:PORT) within ``timeout`` seconds; :class:`ClusterUnreachable` otherwise. First the port must
+    accept a TCP connection (retried: a head that is starting may not listen yet), then Ray's GCS must answer
+    there. A ray:// address leads to a Ray Client server, not to a GCS: only its TCP port is checked."""
     deadline = time.monotonic() + timeout
     if address == "auto":
         found = find_auto_address()
-        label, join = f"--address auto found {found}, which does not answer within {timeout:g} s", found
+        label = f"--address auto found {found}, which does not answer within {timeout:g} s"
     else:
-        found, label, join = address, None, address
+        found, label = address, f"--address {address}: no Ray cluster answered within {timeout:g} s"
     client = found.startswith("ray://")
     host, port = _host_and_port(found)
-    dial_host = host if client else _dialled_host(host)
-    dial = f"[{dial_host}]:{port}" if ":" in dial_host else f"{dial_host}:{port}"
-    if label is None:
-        shown = address if dial in (address, f"{host}:{port}") else f"{address} (Ray dials {dial})"
-        label = f"--address {shown}: no Ray cluster answered within {timeout:g} s"
-    why = _tcp_problem(dial_host, port, deadline, address)
+    why = _tcp_problem(host, port, deadline, address)
     if why is None and not client:
-        why = _gcs_problem(dial, deadline)
+        why = _gcs_problem(f"[{host}]:{port}" if ":" in host else f"{host}:{port}", deadline)
         if why is not None and why.startswith("AuthenticationError: "):
-            raise ClusterUnreachable(f"--address {address}: the Ray cluster at {dial} refused this client: "
+            raise ClusterUnreachable(f"--address {address}: the Ray cluster at {host}:{port} refused this client: "
                                      f"{why.removeprefix('AuthenticationError: ')}")
     if why is not None:
         raise ClusterUnreachable(f"{label} ({why})")
-    return join
+    return found
 
 
 def _host_and_port(address: str) -> tuple[str, int]:
@@ -85,12 +79,6 @@ def _host_and_port(address: str) -> tuple[str, int]:
     if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
         raise ClusterUnreachable(f"--address {address!r}: expected auto or [ray://]HOST:PORT")
     return host, int(port_text)
-
-
-def _dialled_host(host: str) -> str:
-    from ray._private.services import resolve_ip_for_localhost
-
-    return resolve_ip_for_localhost(host)
 
 
 def _tcp_problem(host: str, port: int, deadline: float, address: str) -> str | None:

@@ -34,7 +34,10 @@ def start_ray(address: str | None = None, num_cpus: int = 2, log_to_driver: bool
         return False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if address:
-        join = check_cluster(address, connect_timeout)
+        # Checked where it was given: Ray itself would replace a loopback host by this machine's outward
+        # address, and resolve "auto" to that.
+        with _loopback_node_address():
+            join = check_cluster(address, connect_timeout)
         try:
             ray.init(address=join, log_to_driver=log_to_driver, namespace=namespace)
         except ConnectionError as exc:  # Ray's own refusal, or a cluster gone since it answered
@@ -51,7 +54,8 @@ def start_ray(address: str | None = None, num_cpus: int = 2, log_to_driver: bool
 def _loopback_node_address():
     """Let ``ray.init(_node_ip_address="127.0.0.1")`` keep loopback. On Linux Ray replaces a loopback node
     address by the machine's outward one (for clusters); the switch it has for single-machine platforms
-    (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``, read once at import) is set only while the local node starts.
+    (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``, read once at import) is set only while the local node starts
+    or an --address is checked.
     Ray's servers listen on 127.0.0.1 alone when the node address is loopback."""
     previous = ray_constants.ENABLE_RAY_CLUSTER
     ray_constants.ENABLE_RAY_CLUSTER = False

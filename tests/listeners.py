@@ -12,14 +12,6 @@ import time
 KINDS = ("silent", "http", "closes")
 
 
-def ray_dials(host: str) -> str:
-    """The host Ray connects to for ``host`` (Ray replaces loopback by this machine's outward address), asked of
-    a fresh interpreter: in a process where Ray runs already, Ray answers with that node's own address."""
-    code = "import sys; from ray._private.services import resolve_ip_for_localhost as r; print(r(sys.argv[1]))"
-    return subprocess.run([sys.executable, "-c", code, host], capture_output=True, text=True, check=True,
-                          timeout=60).stdout.strip()
-
-
 class Listener:
     """Accepts connections on HOST:PORT in a thread: holds them open and silent, or (``close_at_once``) closes
     each as it comes. ``accepted`` lists the held ones."""

@@ -13,7 +13,7 @@ import pytest
 
 from learner.app.checkpoint import latest_checkpoint, load_checkpoint
 from learner.app.monitoring import read_metrics
-from listeners import not_ray, ray_dials
+from listeners import not_ray
 from processes import wait_for_logged_steps
 
 BIN = Path(sys.executable).parent
@@ -77,12 +77,6 @@ def test_address_auto_that_finds_an_unreachable_cluster_fails_within_the_connect
     assert not out.exists() and seconds < 3 + 20
 
 
-@pytest.fixture(scope="module")
-def ray_host():
-    """The host Ray dials for 127.0.0.1: a server there gets Ray's own connections, not only the TCP check's."""
-    return ray_dials("127.0.0.1")
-
-
 def _train_at(address: str, connect_timeout: float, out: Path, env=WITH_TOKEN):
     started = time.monotonic()
     proc = subprocess.run([str(BIN / "phased-amp"), "train", "--address", address, "--connect-timeout",
@@ -91,11 +85,9 @@ def _train_at(address: str, connect_timeout: float, out: Path, env=WITH_TOKEN):
     return proc, time.monotonic() - started
 
 
-@pytest.mark.parametrize("kind, on", [("silent", "loopback"), ("http", "loopback"), ("silent", "ray_host"),
-                                      ("http", "ray_host"), ("closes", "ray_host")])
-def test_an_address_that_answers_but_is_not_ray_fails_within_the_connect_timeout(tmp_path, free_port, ray_host,
-                                                                                 kind, on):
-    host, port, out = ("127.0.0.1" if on == "loopback" else ray_host), free_port(), tmp_path / "run"
+@pytest.mark.parametrize("kind", ["silent", "http", "closes"])
+def test_an_address_that_answers_but_is_not_ray_fails_within_the_connect_timeout(tmp_path, free_port, kind):
+    host, port, out = "127.0.0.1", free_port(), tmp_path / "run"
     with not_ray(kind, host, port):
         proc, seconds = _train_at(f"{host}:{port}", 3, out)
     assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
@@ -107,9 +99,8 @@ def test_an_address_that_answers_but_is_not_ray_fails_within_the_connect_timeout
     print(f"\n{kind} server on {host}:{port}, --connect-timeout 3: exit 2 after {seconds:.1f} s: {lines[0]}")
 
 
-def test_address_auto_that_finds_a_port_that_is_not_ray_fails_within_the_connect_timeout(tmp_path, free_port,
-                                                                                        ray_host):
-    port, out = free_port(), tmp_path / "run"
+def test_address_auto_that_finds_a_port_that_is_not_ray_fails_within_the_connect_timeout(tmp_path, free_port):
+    ray_host, port, out = "127.0.0.1", free_port(), tmp_path / "run"
     with not_ray("silent", ray_host, port):
         proc, seconds = _train_at("auto", 3, out, env={**WITH_TOKEN, "RAY_ADDRESS": f"{ray_host}:{port}"})
     assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
@@ -119,8 +110,8 @@ def test_address_auto_that_finds_a_port_that_is_not_ray_fails_within_the_connect
     assert not out.exists() and seconds < 3 + 20
 
 
-def test_sigterm_while_connecting_exits_at_once_leaving_no_process(tmp_path, free_port, ray_host):
-    port, out = free_port(), tmp_path / "run"
+def test_sigterm_while_connecting_exits_at_once_leaving_no_process(tmp_path, free_port):
+    ray_host, port, out = "127.0.0.1", free_port(), tmp_path / "run"
     with not_ray("silent", ray_host, port) as listener:
         proc = subprocess.Popen([str(BIN / "phased-amp"), "train", "--address", f"{ray_host}:{port}",
                                  "--connect-timeout", "120", "--iterations", "2", "--out", str(out)],
