@@ -154,8 +154,9 @@ class EnvConfig:
         for name in ("pd_kp_scale", "pd_kd_scale"):
             if getattr(self, name) < 0:
                 _bad(name, getattr(self, name), ">= 0")
-        if self.pd_kd_scale < 0.5 * self.pd_kp_scale:  # less damping than that and the PD joints oscillate apart
-            _bad("pd_kd_scale", self.pd_kd_scale, f">= pd_kp_scale / 2 ({0.5 * self.pd_kp_scale:g})")
+        if self.pd_kp_scale > 2.0 * self.pd_kd_scale:
+            _bad("pd_kp_scale", self.pd_kp_scale, f"<= 2 x pd_kd_scale = {2.0 * self.pd_kd_scale:g} (with less "
+                                                  f"damping than that the PD joints oscillate apart)")
         if self.rsi_grid_hz < 1:
             _bad("rsi_grid_hz", self.rsi_grid_hz, ">= 1")
         if self.amp_num_frames < 1:

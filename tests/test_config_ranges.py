@@ -69,7 +69,7 @@ def test_train_refuses_a_huge_setting_with_one_line_writing_nothing(tmp_path, se
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr[-2000:]
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and setting.split("=")[0] in lines[0] and "expected" in lines[0], proc.stderr
+    assert len(lines) == 1 and setting.split("=")[0].split(".")[1] in lines[0] and "expected" in lines[0], proc.stderr
     assert not out.exists()
 
 
@@ -91,5 +91,5 @@ def test_the_pd_ranges_edges_stay_numerically_stable_under_random_actions(edge):
 
 
 def test_damping_below_half_the_stiffness_is_refused():
-    with pytest.raises(ValueError, match="pd_kd_scale"):
+    with pytest.raises(ValueError, match=r"pd_kp_scale = 2.0: expected <= 2 x pd_kd_scale = 1"):
         EnvConfig(pd_kp_scale=2.0, pd_kd_scale=0.5)

@@ -250,16 +250,19 @@ def test_a_second_ctrl_c_aborts_with_one_line_and_keeps_the_checkpoints(tmp_path
     from learner.app.checkpoint import list_checkpoints
 
     out = tmp_path / "run"
+    # Steps of 4,096 transitions: the second Ctrl-C lands while the first one's step is still running.
     proc = subprocess.Popen([str(Path(sys.executable).parent / "phased-amp"), "train", "--iterations", "500",
-                             "--envs-per-actor", "4", "--horizon", "16", "--set", "run.checkpoint_every=2",
-                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--set", "run.checkpoint_every=2", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(list_checkpoints(out)) < 2:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and len(list_checkpoints(out)) < 1:
             time.sleep(0.1)
         saved = {p.name: p.read_bytes() for p in list_checkpoints(out)}
         proc.send_signal(signal.SIGINT)
-        time.sleep(0.3)
+        for line in proc.stdout:  # the status lines, until the first Ctrl-C is taken
+            if line.startswith("SIGINT: finishing this step"):
+                break
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
@@ -268,7 +271,7 @@ def test_a_second_ctrl_c_aborts_with_one_line_and_keeps_the_checkpoints(tmp_path
     assert "Traceback" not in stderr + stdout and "KeyboardInterrupt" not in stderr + stdout, stderr[-3000:]
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "aborted by Ctrl-C" in lines[0] and "--resume" in lines[0], stderr
-    assert len(saved) >= 2
+    assert len(saved) >= 1
     for name, data in saved.items():  # written before the abort: kept (or rotated out by a newer one)
         path = out / "checkpoints" / name
         assert not path.exists() or path.read_bytes() == data

@@ -53,8 +53,8 @@ RANGES: dict[str, Range] = {
     "env.target_reached_radius": Range(0.001, 100, "m"),
     "env.target_speed": Range(0, 20, "m/s"),
     "env.action_scale": Range(0.01, 2, "of each joint's half range; above 1 the PD targets leave the joint range"),
-    "env.pd_kp_scale": Range(0, 2, "of the MJCF's stiffness"),
-    "env.pd_kd_scale": Range(0.5, 10, "of the MJCF's damping, and at least half of pd_kp_scale"),
+    "env.pd_kp_scale": Range(0, 2, "of the MJCF's stiffness, and at most twice pd_kd_scale"),
+    "env.pd_kd_scale": Range(0.5, 10, "of the MJCF's damping"),
     "env.amp_num_frames": Range(1, 64, "frames"),
     "env.reset_lift_margin": Range(0, 1, "m"),
     # network
