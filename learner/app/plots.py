@@ -1,6 +1,7 @@
 """Training curves of a run: one PNG of panels drawn from its ``metrics.jsonl``, phase boundaries marked."""
 from __future__ import annotations
 
+import gzip
 import json
 import math
 from pathlib import Path
@@ -29,10 +30,10 @@ PANELS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[tuple[str, str], ...
 
 
 def read_metrics_records(path: Path) -> list[dict[str, Any]]:
-    """The JSON objects of a metrics.jsonl, one per line; blank lines and a torn (unparsable) line,
-    e.g. the last one of a crashed run, are skipped."""
+    """The JSON objects of a metrics.jsonl (or a gzipped ``.jsonl.gz``), one per line; blank lines and a
+    torn (unparsable) line, e.g. the last one of a crashed run, are skipped."""
     records = []
-    with open(path) as f:
+    with (gzip.open if str(path).endswith(".gz") else open)(path, "rt") as f:
         for line in f:
             line = line.strip()
             if not line:

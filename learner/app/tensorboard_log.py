@@ -2,14 +2,13 @@
 ``metrics.jsonl`` field as a scalar of the same name at its learner step, live or for an existing run."""
 from __future__ import annotations
 
-import gzip
-import json
 import math
 from pathlib import Path
 from typing import Any, Sequence
 
 from balancer.core import PHASES
 from learner.app.config import ConfigError
+from learner.app.plots import read_metrics_records
 
 #: The folder of a run folder that ``train`` writes its event files into.
 TENSORBOARD_DIR = "tensorboard"
@@ -87,24 +86,11 @@ def read_run_records(run_dir: Path) -> tuple[Path, list[dict[str, Any]]]:
 
                 records = read_curves(path)
             else:
-                with (gzip.open if name.endswith(".gz") else open)(path, "rt") as f:
-                    records = _json_lines(f)
+                records = read_metrics_records(path)
         except (OSError, EOFError, UnicodeDecodeError, ValueError) as exc:
             raise ConfigError(f"{path}: cannot read it: {exc}") from None
         return path, [r for r in records if _number(r.get("step")) is not None]
     raise ConfigError(f"{run_dir}: has none of {', '.join(RECORD_FILES)} (not a run folder?)")
-
-
-def _json_lines(lines) -> list[dict[str, Any]]:
-    records = []
-    for line in lines:
-        try:
-            obj = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(obj, dict):
-            records.append(obj)
-    return records
 
 
 def _number(value: Any) -> float | None:
