@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHOSE = "MuJoCo renders offscreen with MUJOCO_GL="
 #: Renders a frame of each of two humanoid envs, then prints the variable and the backend mujoco loaded.
 RENDER = ("import os\nfrom actors.env import HumanoidEnv\nfrom actors.env_config import EnvConfig\n"
-          "from learner.app.gl import choose_gl_backend, current_gl_backend\n"
+          "from motions.gl import choose_gl_backend, current_gl_backend\n"
           "choose_gl_backend()\n"
           "for seed in (0, 1):\n"
           "    env = HumanoidEnv(EnvConfig(), render_mode='rgb_array', width=32, height=24)\n"

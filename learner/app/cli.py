@@ -193,9 +193,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from learner.app.gl import choose_gl_backend
-
-    choose_gl_backend()  # before anything imports mujoco
     from learner.app.checkpoint import CheckpointError
     from learner.app.config import ConfigError
     from learner.app.render import render_run

@@ -10,8 +10,8 @@ import numpy as np
 
 from learner.app.evaluate import load_run
 from learner.app.files import write_atomic
-from learner.app.gl import current_gl_backend, say_gl_choice
 from learner.app.policy_playback import REFERENCE_OFFSET, PolicyPlayback, heading_and_left
+from motions.gl import current_gl_backend, say_gl_choice
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 #: The tracking camera looks at the characters from ahead and to their right (degrees from the heading).
