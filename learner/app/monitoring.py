@@ -165,16 +165,16 @@ class RunMetrics:
         if self._tensorboard is not None:
             self._tensorboard.write(clean)
         for key, gauge in self._gauges.items():
-            value = _number(record.get(key))
+            value = finite_number(record.get(key))
             if value is not None:
                 gauge.set(value)
         for key, counter in self._run_totals.items():
-            value = _number(record.get(key))
+            value = finite_number(record.get(key))
             if value is not None and value > self._last_totals[key]:
                 counter.inc(value - self._last_totals[key])  # a resumed run's first step adds the saved total
                 self._last_totals[key] = value
         for key, counter in self._step_counts.items():
-            value = _number(record.get(key))
+            value = finite_number(record.get(key))
             if value is not None and value > 0:
                 counter.inc(value)
         phase = record.get("phase")
@@ -199,7 +199,8 @@ class RunMetrics:
             self._server = None
 
 
-def _number(value: Any) -> float | None:
+def finite_number(value: Any) -> float | None:
+    """``value`` as a float where it is a finite int or float (not a bool); else None."""
     if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
         return float(value)
     return None

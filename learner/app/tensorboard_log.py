@@ -2,12 +2,12 @@
 ``metrics.jsonl`` field as a scalar of the same name at its learner step, live or for an existing run."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Sequence
 
 from balancer.core import PHASES
 from learner.app.config import ConfigError
+from learner.app.monitoring import finite_number
 from learner.app.plots import read_metrics_records
 
 #: The folder of a run folder that ``train`` writes its event files into.
@@ -26,7 +26,7 @@ def scalars(record: dict[str, Any]) -> dict[str, float]:
         if key == "phase":
             if value in PHASES:
                 out[key] = float(PHASES.index(value))
-        elif _number(value) is not None:
+        elif finite_number(value) is not None:
             out[key] = float(value)
     return out
 
@@ -89,14 +89,8 @@ def read_run_records(run_dir: Path) -> tuple[Path, list[dict[str, Any]]]:
                 records = read_metrics_records(path)
         except (OSError, EOFError, UnicodeDecodeError, ValueError) as exc:
             raise ConfigError(f"{path}: cannot read it: {exc}") from None
-        return path, [r for r in records if _number(r.get("step")) is not None]
+        return path, [r for r in records if finite_number(r.get("step")) is not None]
     raise ConfigError(f"{run_dir}: has none of {', '.join(RECORD_FILES)} (not a run folder?)")
-
-
-def _number(value: Any) -> float | None:
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
-        return float(value)
-    return None
 
 
 def export_tensorboard(runs: Sequence[Path], out: Path) -> list[tuple[Path, Path, int]]:
@@ -122,7 +116,7 @@ def export_tensorboard(runs: Sequence[Path], out: Path) -> list[tuple[Path, Path
             raise ConfigError(f"--out {out}: {target} already holds files; remove it or choose another --out")
     written = []
     for (source, records), target in zip(loaded, targets):
-        seconds = [_number(r.get("iteration_seconds")) or 0.0 for r in records]
+        seconds = [finite_number(r.get("iteration_seconds")) or 0.0 for r in records]
         walltime = source.stat().st_mtime - sum(seconds)
         log = TensorBoardLog(target)
         try:
