@@ -63,10 +63,12 @@ class HumanoidBatch:
     """
 
     def __init__(self, config: EnvConfig, num_envs: int, model: mujoco.MjModel | None = None,
-                 library: motions.MotionLibrary | None = None, seed: int | None = None):
+                 library: motions.MotionLibrary | None = None, seed: int | None = None, sim_threads: int = 1):
         config.validate()
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if int(sim_threads) < 1:
+            raise ValueError(f"sim_threads must be >= 1, got {sim_threads}")
         self.config = config
         self.num_envs = n = int(num_envs)
         self.model = m = prepare_model(config, model)
@@ -101,7 +103,7 @@ class HumanoidBatch:
 
         # The N simulations (module docstring). State fields are writable views of their state rows,
         # derived ones read-only outputs refreshed by every call on a simulation.
-        self.sims = mujoco.batch.Batch(m, n, nthread=1, persistent=True)
+        self.sims = mujoco.batch.Batch(m, n, nthread=min(int(sim_threads), n), persistent=True)
         sims = self.sims
         self.qpos, self.qvel = sims.bind("qpos"), sims.bind("qvel")
         self.xpos, self.xmat = sims.bind("xpos"), sims.bind("xmat")

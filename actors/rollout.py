@@ -54,12 +54,13 @@ class RolloutWorker:
                  policy_hidden: Sequence[int] = (256, 256), disc_hidden: Sequence[int] = (256, 256),
                  activation: str = "relu", init_log_std: float = -1.0,
                  balancer_name: str | None = None, balancer_namespace: str | None = None,
-                 torch_threads: int = 1, start_seq: int = 0):
+                 torch_threads: int = 1, start_seq: int = 0, sim_threads: int = 1):
         torch.set_num_threads(torch_threads)
         self.actor_id = actor_id
         self.horizon = int(horizon)
         self.codec = make_codec()
-        self.env = VecHumanoidEnv(EnvConfig.from_dict(env_config), num_envs=num_envs, seed=seed)
+        self.env = VecHumanoidEnv(EnvConfig.from_dict(env_config), num_envs=num_envs, seed=seed,
+                                  sim_threads=sim_threads)
         self.obs_size, self.action_size = self.env.observation_size, self.env.action_size
         self.amp_obs_size = self.env.amp_obs_size
         self.policy = ActorCritic(self.obs_size, self.action_size, policy_hidden, activation, init_log_std)

@@ -52,10 +52,11 @@ class VecHumanoidEnv(gymnasium.vector.VectorEnv):
 
     def __init__(self, config: EnvConfig | None = None, num_envs: int = 16, seed: int | None = None,
                  model: mujoco.MjModel | None = None, library: motions.MotionLibrary | None = None,
-                 render_mode: str | None = None, width: int = 480, height: int = 360):
+                 render_mode: str | None = None, width: int = 480, height: int = 360, sim_threads: int = 1):
         self.config = config if config is not None else EnvConfig()
         self.render_mode = check_render_mode(render_mode)
-        self.batch = HumanoidBatch(self.config, num_envs, model=model, library=library, seed=seed)
+        self.batch = HumanoidBatch(self.config, num_envs, model=model, library=library, seed=seed,
+                                   sim_threads=sim_threads)
         self.metadata = dict(type(self).metadata, render_fps=self.config.control_hz)
         self.num_envs = self.batch.num_envs
         self.observation_size = self.batch.observation_size

@@ -73,7 +73,9 @@ class AMPPPO:
 
     def update(self, batches: Sequence[dict], weights: Weights) -> dict[str, float]:
         """One learner step on ``batches`` (decoded trajectories of one policy version, concatenated
-        along the env axis), their rewards combined as ``weights.task * r_task + weights.style * r_style``."""
+        along the env axis), their rewards combined as ``weights.task * r_task + weights.style * r_style``.
+        A batch of an older version than the current one is trained against the current (proximal)
+        policy with behaviour weights (learner/ppo.py)."""
         cat = lambda key: np.concatenate([b[key] for b in batches], axis=1)  # noqa: E731  (T, N_total, ...)
         task, style = cat("task_rewards"), cat("style_rewards")
         total = weights.task * task + weights.style * style
@@ -89,7 +91,11 @@ class AMPPPO:
                                  "weights_version": weights.version,
                                  "trained_rewards": storage.rewards.numpy().copy()}
         storage.compute_returns(self.ppo.config.gamma, self.ppo.config.lam)
-        ppo_stats = self.ppo.update(storage, self.generator)
+        batch, advantage_weights, lag_stats = storage.flatten(), None, {"behaviour_kl": 0.0,
+                                                                         "behaviour_weight_truncated": 0.0}
+        if batch_version != self.policy_version:  # sampled while the previous update ran: decoupled PPO
+            batch, advantage_weights, lag_stats = self.ppo.proximal(batch)
+        ppo_stats = self.ppo.update(batch, self.generator, advantage_weights)
 
         amp_obs = cat("amp_obs").reshape(-1, self.amp_norm.size)
         demos = self.sample_demos(self.rng, len(amp_obs))
@@ -113,7 +119,7 @@ class AMPPPO:
             "ppo_epochs_run": float(ppo_stats["epochs_run"]),
             "disc_agent_logit": disc_stats["disc_agent_logit"], "disc_demo_logit": disc_stats["disc_demo_logit"],
             "style_reward_zero_share": float((style == 0).mean()),
-            "policy_lag": float(self.policy_version - 1 - batch_version),
+            "policy_lag": float(self.policy_version - 1 - batch_version), **lag_stats,
         }
 
     def first_non_finite(self, stats: dict[str, float] | None = None) -> str | None:

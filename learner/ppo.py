@@ -23,6 +23,12 @@ Choices (documented here once)
   ``clip_fraction`` is the share of samples with ``|r - 1| > clip_eps``.
 * Optional action-bound loss (IsaacGymEnvs ``bounds_loss_coef``): a quadratic
   penalty on the part of the action *mean* outside ``[-action_bound, action_bound]``.
+* A batch sampled by an older policy than the one updated (overlapped sampling) is trained as
+  decoupled PPO (Hilton et al. 2022, "Batch size-invariance for policy optimization"): the ratio is
+  taken against the *proximal* policy (the pre-update network, ``log_probs`` recomputed by the
+  caller), and each sample's advantage is weighted by ``pi_prox / pi_behaviour`` (``advantage_weights``,
+  truncated at ``max_behaviour_weight``). Since the weight is positive it multiplies the advantage
+  inside the clipped surrogate exactly.
 """
 from __future__ import annotations
 
@@ -69,6 +75,7 @@ class PPOConfig:
     adv_norm: str = "batch"             # "batch" | "minibatch" | "none"
     target_kl: float | None = None      # stop the epoch loop early once the epoch's mean approx_kl exceeds it
     adam_eps: float = 1e-5
+    max_behaviour_weight: float = 2.0   # truncation of pi_prox / pi_behaviour for a lagged batch
 
     def __post_init__(self):
         def check(ok: bool, msg: str):
@@ -93,6 +100,8 @@ class PPOConfig:
         check(self.adv_norm in ADV_NORM_MODES, f"adv_norm must be one of {ADV_NORM_MODES}, got {self.adv_norm!r}")
         check(self.target_kl is None or self.target_kl > 0, f"target_kl must be > 0 or None, got {self.target_kl}")
         check(self.adam_eps > 0, f"adam_eps must be > 0, got {self.adam_eps}")
+        check(self.max_behaviour_weight >= 1.0,
+              f"max_behaviour_weight must be >= 1, got {self.max_behaviour_weight}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -176,8 +185,10 @@ class PPO:
             return float(torch.stack(norms).norm()) if norms else 0.0
         return float(nn.utils.clip_grad_norm_(params, self.config.max_grad_norm))
 
-    def update(self, batch: RolloutBatch | RolloutStorage, generator: torch.Generator | None = None) -> dict:
-        """Run ``epochs`` passes of minibatch PPO over ``batch``; returns mean stats over minibatches."""
+    def update(self, batch: RolloutBatch | RolloutStorage, generator: torch.Generator | None = None,
+               advantage_weights: torch.Tensor | None = None) -> dict:
+        """Run ``epochs`` passes of minibatch PPO over ``batch``; returns mean stats over minibatches.
+        ``advantage_weights`` (B,): per-sample weights on the (normalised) advantages, for a lagged batch."""
         cfg = self.config
         if isinstance(batch, RolloutStorage):
             batch = batch.flatten()
@@ -185,6 +196,8 @@ class PPO:
         batch = batch.to(device)
         if cfg.adv_norm == "batch":
             batch = dataclasses.replace(batch, advantages=normalize_advantages(batch.advantages))
+        if advantage_weights is not None:
+            batch = dataclasses.replace(batch, advantages=batch.advantages * advantage_weights.to(device))
         v_clip = (cfg.value_clip_eps or cfg.clip_eps) if cfg.clip_value else None
         self.ac.train()
 
@@ -231,6 +244,21 @@ class PPO:
                      std=float(self.ac.actor.log_std.detach().exp().mean()))
         return stats
 
+    @torch.no_grad()
+    def proximal(self, batch: RolloutBatch) -> tuple[RolloutBatch, torch.Tensor, dict]:
+        """``batch`` (sampled by an older policy) with ``log_probs`` of the current policy, the truncated
+        weights ``pi_prox / pi_behaviour`` for :meth:`update`, and how far the two policies lie apart."""
+        device = self.ac.actor.log_std.device
+        batch = batch.to(device)
+        prox = torch.cat([self.ac.evaluate(mb.obs, mb.actions)[0]
+                          for mb in _chunks(batch, max(self.config.minibatch_size, 4096))])
+        log_ratio = prox - batch.log_probs
+        ratio = torch.exp(log_ratio)
+        weights = ratio.clamp(max=self.config.max_behaviour_weight)
+        stats = {"behaviour_kl": float(((ratio - 1.0) - log_ratio).mean()),
+                 "behaviour_weight_truncated": float((ratio > self.config.max_behaviour_weight).float().mean())}
+        return dataclasses.replace(batch, log_probs=prox), weights, stats
+
     def state_dict(self) -> dict:
         return {"actor_critic": self.ac.state_dict(), "actor_optimizer": self.actor_optimizer.state_dict(),
                 "critic_optimizer": self.critic_optimizer.state_dict(), "num_updates": self.num_updates,
@@ -242,3 +270,8 @@ class PPO:
         self.actor_optimizer.load_state_dict(copy.deepcopy(state["actor_optimizer"]))
         self.critic_optimizer.load_state_dict(copy.deepcopy(state["critic_optimizer"]))
         self.num_updates = int(state.get("num_updates", 0))
+
+
+def _chunks(batch: RolloutBatch, size: int):
+    for start in range(0, len(batch), size):
+        yield batch.index(slice(start, start + size))

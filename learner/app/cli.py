@@ -81,7 +81,8 @@ def _train_config(args: argparse.Namespace):
         "motion": args.motion, "iterations": args.iterations, "actors": args.actors,
         "envs_per_actor": args.envs_per_actor, "horizon": args.horizon, "seed": args.seed,
         "out": str(run_dir), "address": args.address, "metrics_port": args.metrics_port,
-        "overlap": args.overlap, "learner_threads": args.learner_threads, "schedule": args.schedule, "alpha": args.alpha,
+        "overlap": args.overlap, "learner_threads": args.learner_threads, "sim_threads": args.sim_threads,
+        "schedule": args.schedule, "alpha": args.alpha,
         "update_interval": args.update_interval, "connect_timeout": args.connect_timeout,
         "device": args.device, "tensorboard": args.tensorboard}.items() if v is not None}
     config = preset_config(args.preset, **overrides)
@@ -162,7 +163,7 @@ def _learner_placement(config) -> str:
     from learner.app.learner_placement import choose_placement
 
     try:
-        start_ray(rc.address, num_cpus=max(2, rc.actors), log_to_driver=True, connect_timeout=rc.connect_timeout)
+        start_ray(rc.address, num_cpus=max(2, rc.local_cpus), log_to_driver=True, connect_timeout=rc.connect_timeout)
     except ClusterUnreachable as exc:
         raise ConfigError(str(exc)) from None
     return choose_placement(config, torch.cuda.is_available(), _cluster_gpus())
@@ -377,6 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actors", type=int, default=None, help="rollout actors, one CPU each (default 1)")
     p.add_argument("--envs-per-actor", type=int, default=None, help="environments per actor (default preset 64, paper 32)")
     p.add_argument("--learner-threads", type=int, default=None, help="torch threads of the learner (default 1)")
+    p.add_argument("--sim-threads", type=int, default=None,
+                   help="physics threads per actor, CPUs each actor asks Ray for (default 1)")
     p.add_argument("--horizon", type=int, default=None, help="control steps per actor batch (default preset 64, paper 32)")
     p.add_argument("--preset", choices=("default", "paper"), default="default")
     p.add_argument("--style-form", choices=("lsgan", "bce"), default=None, help="style reward form (default lsgan)")
@@ -389,8 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve Prometheus metrics on this port (balancer on port + 1)")
     p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false", default=None,
                    help="write no TensorBoard event files (default: DIR/tensorboard/, every metrics.jsonl field)")
-    p.add_argument("--overlap", action="store_true", default=None,
-                   help="actors sample the next batch while the learner updates (policy lag 1)")
+    p.add_argument("--overlap", action=argparse.BooleanOptionalAction, default=None,
+                   help="actors sample the next batch while the learner updates (policy lag 1, trained as "
+                        "decoupled PPO; default preset on, paper preset off)")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                    help="change one config field (JSON value), e.g. --set env.mirror_clips=true; repeatable; "
                         "saved in config.json")

@@ -29,7 +29,7 @@ NECK = ("neck_x", "neck_y", "neck_z")
 
 #: Run fields that say where a run is hosted and watched and how it handles failures, not what it
 #: computes: a resumed run, an evaluated or exported one and an experiment's run folder may differ in them.
-HOSTING_FIELDS = ("out", "address", "metrics_port", "tensorboard", "status_every", "connect_timeout", "device",
+HOSTING_FIELDS = ("out", "address", "metrics_port", "tensorboard", "status_every", "connect_timeout", "device", "sim_threads",
                   "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "learner_placement")
 
 
@@ -100,6 +100,9 @@ class RunConfig:
     overlap: bool = False
     checkpoint_every: int = 25
     learner_threads: int = 1
+    # Threads stepping each actor's envs (mujoco.batch); an actor asks Ray for this many CPUs. The envs
+    # step independently, so the results do not depend on it.
+    sim_threads: int = 2
     status_every: int = 1
     # A dead rollout actor is recreated and its batch sampled again; more than max_actor_restarts
     # restarts within actor_restart_window learner steps stop the run with a checkpoint.
@@ -116,7 +119,7 @@ class RunConfig:
 
     def __post_init__(self):
         for name in ("iterations", "actors", "envs_per_actor", "horizon", "checkpoint_every",
-                     "learner_threads", "status_every", "actor_restart_window"):
+                     "learner_threads", "sim_threads", "status_every", "actor_restart_window"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"run.{name} = {v!r}: expected an integer >= 1")
@@ -139,6 +142,11 @@ class RunConfig:
             raise ConfigError(f"run.metrics_port = {self.metrics_port!r}: expected 0..65534 (0 = any free port)")
         if not isinstance(self.tensorboard, bool):
             raise ConfigError(f"run.tensorboard = {self.tensorboard!r}: expected true or false")
+
+    @property
+    def local_cpus(self) -> int:
+        """The CPUs the actors ask for, which a local single-node Ray must offer."""
+        return self.actors * self.sim_threads
 
     @property
     def transitions_per_iteration(self) -> int:
@@ -307,12 +315,12 @@ def _preset(name: str, **run_overrides: Any) -> TrainConfig:
         ppo = PPOConfig(clip_eps=0.2, actor_lr=2e-4, critic_lr=1e-3, gamma=0.95, minibatch_size=32)
         amp = AMPConfig(replay_size=100_000, disc_minibatch_size=32)
     else:  # the recipe measured on a 2-core CPU: docs/recipe.md
-        run = RunConfig(**{"envs_per_actor": 64, "horizon": 64, **run_overrides})
+        run = RunConfig(**{"envs_per_actor": 64, "horizon": 64, "overlap": True, **run_overrides})
         env = EnvConfig(motions=(run.motion,), amp_excluded_joints=NECK)
         network = NetworkConfig()
         batch = run.transitions_per_iteration
-        ppo = PPOConfig(clip_eps=0.2, actor_lr=2e-4, critic_lr=5e-4, gamma=0.99, lam=0.95, epochs=5,
-                        minibatch_size=min(1024, batch), target_kl=0.02, bound_loss_coef=10.0)
+        ppo = PPOConfig(clip_eps=0.2, actor_lr=1.5e-4, critic_lr=5e-4, gamma=0.99, lam=0.95, epochs=1,
+                        minibatch_size=min(1024, batch), bound_loss_coef=10.0)
         amp = AMPConfig(form="lsgan", gp_weight=10.0, disc_lr=5e-5, disc_epochs=1, replay_size=100_000,
                         disc_minibatch_size=min(4096, batch))
     balancer = BalancerConfig(schedule=schedule, alpha=alpha, update_interval=update_interval,

@@ -35,6 +35,7 @@ RANGES: dict[str, Range] = {
     "run.metrics_port": Range(0, 65_534),
     "run.checkpoint_every": Range(1, 10**8),
     "run.learner_threads": Range(1, 1024),
+    "run.sim_threads": Range(1, 1024),
     "run.status_every": Range(1, 10**8),
     "run.max_actor_restarts": Range(0, 10**6),
     "run.actor_restart_window": Range(1, 10**8),
@@ -78,6 +79,7 @@ RANGES: dict[str, Range] = {
     "ppo.action_bound": Range(0.01, 100),
     "ppo.target_kl": Range(1e-6, 100),
     "ppo.adam_eps": Range(1e-12, 1),
+    "ppo.max_behaviour_weight": Range(1, 1e3),
     # amp
     "amp.disc_lr": Range(1e-9, 1),
     "amp.gp_weight": Range(0, 1e4),

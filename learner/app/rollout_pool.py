@@ -53,14 +53,15 @@ class RolloutPool:
         rc, net = self.config.run, self.config.network
         restarts = self.restarts[i]
         options = {"name": f"{self._name}-actor-{i}" + (f"-restart-{restarts}" if restarts else ""),
-                   "namespace": self._namespace}
+                   "namespace": self._namespace, "num_cpus": rc.sim_threads}
         if rc.actors > 1:
             options["scheduling_strategy"] = "SPREAD"  # across nodes: losing one node loses fewer actors
         return RolloutActor.options(**options).remote(
             actor_id=f"actor-{i}", env_config=self.config.env.to_dict(), num_envs=rc.envs_per_actor,
             horizon=rc.horizon, seed=actor_seed(rc.seed, i, restarts), policy_hidden=net.policy_hidden,
             disc_hidden=net.disc_hidden, activation=net.activation, init_log_std=net.init_log_std,
-            balancer_name=self._name, balancer_namespace=self._namespace, start_seq=self.reported_seq[i])
+            balancer_name=self._name, balancer_namespace=self._namespace, start_seq=self.reported_seq[i],
+            sim_threads=rc.sim_threads)
 
     def wait_placed(self, indices) -> list[dict]:
         """The placements (pid, node) of actors ``indices``, once they are up; ActorFailure if they are not
