@@ -116,7 +116,7 @@ class AMPPPO:
             "approx_kl": ppo_stats["approx_kl"], "clip_fraction": ppo_stats["clip_fraction"],
             "action_std": ppo_stats["std"], "explained_variance": ppo_stats["explained_variance"],
             "policy_entropy": ppo_stats["entropy"], "action_mean_abs": ppo_stats["action_mean_abs"],
-            "ppo_epochs_run": float(ppo_stats["epochs_run"]),
+            "ppo_epochs_run": float(ppo_stats["epochs_run"]), "actor_lr": ppo_stats["actor_lr"],
             "disc_agent_logit": disc_stats["disc_agent_logit"], "disc_demo_logit": disc_stats["disc_demo_logit"],
             "style_reward_zero_share": float((style == 0).mean()),
             "policy_lag": float(self.policy_version - 1 - batch_version), **lag_stats,

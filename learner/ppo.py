@@ -23,6 +23,11 @@ Choices (documented here once)
   ``clip_fraction`` is the share of samples with ``|r - 1| > clip_eps``.
 * Optional action-bound loss (IsaacGymEnvs ``bounds_loss_coef``): a quadratic
   penalty on the part of the action *mean* outside ``[-action_bound, action_bound]``.
+* Adaptive actor learning rate (``desired_kl``, as rsl_rl's adaptive schedule, per update): after an
+  update whose mean ``approx_kl`` exceeds 1.5 x ``desired_kl`` the actor lr is divided by 1.2, below
+  ``desired_kl`` / 1.5 multiplied by 1.2, within ``actor_lr_range``. The fixed std keeps the ratios
+  sensitive to every mean step, so a fixed lr lets the KL per update (and the clip fraction) drift with
+  the gradients' consistency; the lr lives in the optimiser's state, so checkpoints carry it.
 * A batch sampled by an older policy than the one updated (overlapped sampling) is trained as
   decoupled PPO (Hilton et al. 2022, "Batch size-invariance for policy optimization"): the ratio is
   taken against the *proximal* policy (the pre-update network, ``log_probs`` recomputed by the
@@ -76,6 +81,8 @@ class PPOConfig:
     target_kl: float | None = None      # stop the epoch loop early once the epoch's mean approx_kl exceeds it
     adam_eps: float = 1e-5
     max_behaviour_weight: float = 2.0   # truncation of pi_prox / pi_behaviour for a lagged batch
+    desired_kl: float | None = None     # adapt the actor lr after each update to hold approx_kl near this
+    actor_lr_range: tuple[float, float] = (1e-5, 1e-3)  # where the adaptive actor lr stays
 
     def __post_init__(self):
         def check(ok: bool, msg: str):
@@ -100,6 +107,10 @@ class PPOConfig:
         check(self.adv_norm in ADV_NORM_MODES, f"adv_norm must be one of {ADV_NORM_MODES}, got {self.adv_norm!r}")
         check(self.target_kl is None or self.target_kl > 0, f"target_kl must be > 0 or None, got {self.target_kl}")
         check(self.adam_eps > 0, f"adam_eps must be > 0, got {self.adam_eps}")
+        check(self.desired_kl is None or self.desired_kl > 0, f"desired_kl must be > 0 or None, got {self.desired_kl}")
+        lo, hi = self.actor_lr_range
+        check(self.desired_kl is None or 0 < lo <= self.actor_lr <= hi,
+              f"actor_lr = {self.actor_lr}: expected within actor_lr_range {self.actor_lr_range}")
         check(self.max_behaviour_weight >= 1.0,
               f"max_behaviour_weight must be >= 1, got {self.max_behaviour_weight}")
 
@@ -239,10 +250,22 @@ class PPO:
 
         self.num_updates += 1
         stats = {k: v / n_mb for k, v in sums.items()}
+        if cfg.desired_kl is not None:
+            self._adapt_actor_lr(stats["approx_kl"])
+        stats["actor_lr"] = self.actor_optimizer.param_groups[0]["lr"]
         stats.update(epochs_run=epochs_run, num_minibatches=n_mb,
                      explained_variance=explained_variance(batch.values, batch.returns),
                      std=float(self.ac.actor.log_std.detach().exp().mean()))
         return stats
+
+    def _adapt_actor_lr(self, approx_kl: float) -> None:
+        lr = self.actor_optimizer.param_groups[0]["lr"]
+        if approx_kl > 1.5 * self.config.desired_kl:
+            lr /= 1.2
+        elif approx_kl < self.config.desired_kl / 1.5:
+            lr *= 1.2
+        lo, hi = self.config.actor_lr_range
+        self.set_learning_rates(actor_lr=min(max(lr, lo), hi))
 
     @torch.no_grad()
     def proximal(self, batch: RolloutBatch) -> tuple[RolloutBatch, torch.Tensor, dict]:

@@ -55,6 +55,17 @@ def test_update_trains_on_exactly_the_weighted_rewards_and_versions_its_normalis
     assert lagged["policy_lag"] == 1.0 and alg.policy_version == 2
 
 
+def test_a_lagged_batch_is_trained_against_the_current_policy():
+    # The batches' log-probs are not this policy's: taken as the old policy (a batch of the current
+    # version), nearly every ratio is clipped; a lagged batch is compared with the proximal policy instead.
+    alg = _algorithm()
+    current = alg.update([_batch(0, 1)], W)
+    assert current["clip_fraction"] > 0.5 and current["behaviour_kl"] == 0.0
+    lagged = alg.update([_batch(0, 2)], W)
+    assert lagged["policy_lag"] == 1.0
+    assert lagged["clip_fraction"] < 0.5 * current["clip_fraction"] and lagged["behaviour_kl"] > 0.1
+
+
 def test_state_round_trip_continues_bit_for_bit():
     a = _algorithm()
     a.update([_batch(0, 1)], W)

@@ -63,3 +63,20 @@ def test_envs_in_a_vector_env_are_independent_streams():
     venv = VecHumanoidEnv(EnvConfig(), num_envs=4, seed=0)
     obs, _ = venv.reset()
     assert len({tuple(np.round(o[-2:], 6)) for o in obs}) == 4  # four different targets
+
+
+def test_physics_threads_do_not_change_the_trajectories():
+    # mujoco.batch steps each env on its own: 1 and 2 threads give the same bits (falls and resets included).
+    runs = []
+    for threads in (1, 2):
+        env = VecHumanoidEnv(EnvConfig(), num_envs=8, seed=3, sim_threads=threads)
+        rng = np.random.default_rng(0)
+        obs, _ = env.reset(seed=3)
+        out = [obs.copy()]
+        for _ in range(60):
+            obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, (8, env.action_size)).astype(np.float32))
+            out += [obs.copy(), r.copy(), term.copy()]
+        runs.append(out)
+    assert any(t.any() for t in runs[0][3::3])  # some episodes ended and were reset
+    for x, y in zip(*runs):
+        np.testing.assert_array_equal(x, y)

@@ -16,12 +16,12 @@ import torch
 from learner.app.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
 from learner.app.cli import main
 from learner.app.config import preset_config
-from learner.app.monitoring import read_metrics
+from learner.app.monitoring import MEMORY_KEYS, read_metrics
 from learner.app.run_lock import LOCK_FILE, RunFolderBusy, check_run_folder_free
 from learner.app.trainer import Trainer
 from processes import descendants, kill_all, wait_for_logged_steps
 
-TIMING = ("env_steps_per_s", "iteration_seconds", "sample_seconds", "learner_seconds")
+TIMING = ("env_steps_per_s", "iteration_seconds", "sample_seconds", "learner_seconds", *MEMORY_KEYS)
 RUN = dict(iterations=8, actors=1, envs_per_actor=4, horizon=16, update_interval=2, checkpoint_every=2, seed=5)
 
 

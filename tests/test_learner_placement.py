@@ -10,13 +10,13 @@ import pytest
 
 from learner.app.config import ConfigError, preset_config
 from learner.app.learner_placement import cancelled_summary, choose_placement, learner_task_options
-from learner.app.monitoring import read_metrics
+from learner.app.monitoring import MEMORY_KEYS, read_metrics
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "PYTHONWARNINGS": "ignore"}
-#: Metrics that measure time or where the step ran, not what it computed.
+#: Metrics that measure time, memory or where the step ran, not what it computed.
 TIMING = ("env_steps_per_s", "iteration_seconds", "sample_seconds", "learner_seconds", "physics_seconds",
-          "actor_nodes")
+          "actor_nodes", *MEMORY_KEYS)
 
 
 def _config(**run):

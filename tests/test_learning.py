@@ -45,8 +45,8 @@ def test_training_on_walk_makes_healthy_updates_and_progress(ray_local, tmp_path
     first, last = statistics.mean(lengths[:WINDOW]), statistics.mean(lengths[-WINDOW:])
     print(f"median approx KL {kl:.4f}, median clip fraction {clip:.3f}, lowest agent accuracy {agent_acc:.3f}, "
           f"training episode length {first:.1f} -> {last:.1f}")
-    assert kl <= 2.5 * cfg.ppo.target_kl, kl
-    assert clip < 0.5, clip
+    assert kl <= 0.05, kl
+    assert clip <= 0.3, clip
     assert agent_acc < 0.99, agent_acc
     assert last >= first + MIN_EXTRA_TRAINING_EPISODE_STEPS, (first, last)
 

@@ -1,4 +1,5 @@
 """GAE, rollout storage, PPO loss terms and a tiny learning check."""
+import dataclasses
 import math
 
 import numpy as np
@@ -6,7 +7,7 @@ import pytest
 import torch
 
 from nets.networks import ActorCritic
-from learner.ppo import (PPO, PPOConfig, action_bound_loss, clipped_surrogate_loss, policy_diagnostics,
+from learner.ppo import (PPO, PPOConfig, action_bound_loss, clipped_surrogate_loss, normalize_advantages, policy_diagnostics,
                          value_loss)
 from learner.storage import RolloutStorage, compute_gae, minibatch_indices
 
@@ -195,3 +196,52 @@ def test_ppo_target_kl_stops_early():
     gen = torch.Generator().manual_seed(0)
     stats = ppo.update(_bandit_batch(ac, torch.tensor([1.0, 1.0]), 64, gen), gen)
     assert stats["epochs_run"] < 10
+
+
+def test_proximal_takes_the_ratio_against_the_current_policy_and_weights_by_the_behaviour_ratio():
+    torch.manual_seed(0)
+    ac = ActorCritic(2, 2, hidden=(8,), init_log_std=-1.0)
+    ppo = PPO(ac, PPOConfig(epochs=1, minibatch_size=64, max_behaviour_weight=1.5))
+    gen = torch.Generator().manual_seed(0)
+    batch = _bandit_batch(ac, torch.zeros(2), 64, gen).flatten()
+    same, weights, stats = ppo.proximal(batch)  # sampled by this very policy: nothing to correct
+    torch.testing.assert_close(same.log_probs, batch.log_probs)
+    torch.testing.assert_close(weights, torch.ones(64))
+    assert stats["behaviour_kl"] == pytest.approx(0.0, abs=1e-6)
+    # Sampled by another (behaviour) policy: log-probs become the current policy's, the weights its ratio.
+    behaviour = batch.log_probs - torch.linspace(-1.0, 1.0, 64)
+    lagged = dataclasses.replace(batch, log_probs=behaviour)
+    prox, weights, stats = ppo.proximal(lagged)
+    torch.testing.assert_close(prox.log_probs, ac.evaluate(batch.obs, batch.actions)[0])
+    torch.testing.assert_close(weights, torch.exp(torch.linspace(-1.0, 1.0, 64)).clamp(max=1.5))
+    assert stats["behaviour_kl"] > 0.1 and stats["behaviour_weight_truncated"] == pytest.approx(
+        float((torch.linspace(-1.0, 1.0, 64) > math.log(1.5)).float().mean()))
+
+
+def test_advantage_weights_scale_the_surrogate_per_sample():
+    torch.manual_seed(0)
+    ac = ActorCritic(2, 2, hidden=(8,))
+    ppo = PPO(ac, PPOConfig(epochs=1, minibatch_size=64))  # one minibatch: its loss is taken before any step
+    gen = torch.Generator().manual_seed(0)
+    storage = _bandit_batch(ac, torch.tensor([1.0, -1.0]), 64, gen)
+    weights = torch.linspace(0.2, 2.0, 64)
+    expected = -(weights * normalize_advantages(storage.flatten().advantages)).mean()  # every ratio is 1
+    stats = ppo.update(storage, gen, weights)
+    assert abs(float(expected)) > 1e-3
+    assert stats["policy_loss"] == pytest.approx(float(expected), rel=1e-5)
+
+
+def test_adaptive_actor_lr_follows_the_kl_and_stays_in_its_range():
+    torch.manual_seed(0)
+    ac = ActorCritic(2, 2, hidden=(8,))
+    ppo = PPO(ac, PPOConfig(epochs=1, minibatch_size=16, actor_lr=1e-3, desired_kl=1e-9,
+                            actor_lr_range=(5e-4, 1e-3)))
+    gen = torch.Generator().manual_seed(0)
+    lrs = [ppo.update(_bandit_batch(ac, torch.tensor([1.0, 1.0]), 64, gen), gen)["actor_lr"] for _ in range(6)]
+    assert lrs == pytest.approx([1e-3 / 1.2, 1e-3 / 1.2 ** 2, 1e-3 / 1.2 ** 3, 5e-4, 5e-4, 5e-4])  # KL too high
+    ppo.config.desired_kl = 1e3  # now far too low: the lr rises back to its ceiling
+    lrs = [ppo.update(_bandit_batch(ac, torch.tensor([1.0, 1.0]), 64, gen), gen)["actor_lr"] for _ in range(6)]
+    assert lrs[0] == pytest.approx(6e-4) and lrs[-1] == 1e-3
+    assert ppo.critic_optimizer.param_groups[0]["lr"] == PPOConfig().critic_lr
+    with pytest.raises(ValueError, match="expected within actor_lr_range"):
+        PPOConfig(actor_lr=1e-2, desired_kl=0.01, actor_lr_range=(1e-5, 1e-3))

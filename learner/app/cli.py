@@ -39,7 +39,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from learner.app.config import ConfigError
 
     try:
-        run(args.part, args.seconds, args.json)
+        run(args.part, args.seconds, args.json, args.minutes, args.seed, args.from_run)
     except ConfigError as exc:
         print(f"phased-amp bench: {exc}", file=sys.stderr)
         return 2
@@ -265,6 +265,8 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     from learner.app.config import ConfigError
     from learner.app.diagnose import diagnose_run, format_report
 
+    if args.memory is not None:
+        return _diagnose_memory(args)
     try:
         result = diagnose_run(Path(args.run), num_envs=args.envs, steps=args.steps, seed=args.seed,
                               top=args.top, out=Path(args.out) if args.out else None)
@@ -273,6 +275,26 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
         return 2
     print(format_report(result))
     if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _diagnose_memory(args: argparse.Namespace) -> int:
+    """``diagnose --memory``: the memory figures the run recorded (metrics.jsonl), no rollouts."""
+    from learner.app.config import ConfigError
+    from learner.app.files import write_json_atomic
+    from learner.app.monitoring import format_memory_report, memory_report
+    from learner.app.tensorboard_log import read_run_records
+
+    try:
+        path, records = read_run_records(Path(args.run))
+        report = memory_report(records, args.memory)
+    except (ConfigError, ValueError) as exc:
+        print(f"phased-amp diagnose: {args.run}: {exc}", file=sys.stderr)
+        return 2
+    print(f"{path}:\n{format_memory_report(report, args.memory)}")
+    if args.out:
+        write_json_atomic(Path(args.out), report)
         print(f"wrote {args.out}")
     return 0
 
@@ -316,11 +338,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("motions", help="list the shipped reference clips")
     p.set_defaults(func=_cmd_motions)
 
-    p = sub.add_parser("bench", help="run the shipped benchmarks (ratios measured side by side)")
+    p = sub.add_parser("bench", help="run the shipped benchmarks (ratios measured side by side); `all` runs "
+                                     "every part but learn (minutes of training)")
     p.add_argument("part", nargs="?", default="all",
-                   choices=("motions", "actors", "balancer", "learner", "tensorboard", "all"))
+                   choices=("motions", "actors", "balancer", "learner", "train", "tensorboard", "learn", "all"))
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
+    p.add_argument("--minutes", type=float, default=15.0,
+                   help="learn: wall time of its training run from the command's start (default 15)")
+    p.add_argument("--seed", type=int, default=0, help="learn: seed of its training run (default 0)")
+    p.add_argument("--from-run", metavar="DIR", default=None,
+                   help="learn: the time-to-walk figures of an existing run folder's metrics, without training")
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("render", help="render a run's policy beside its reference clip to an MP4 or GIF")
@@ -364,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--top", type=int, default=15, help="single columns to list (default 15)")
     p.add_argument("--out", default=None, help="also write the figures to this JSON file")
+    p.add_argument("--memory", type=int, nargs="?", const=100, default=None, metavar="FROM_STEP",
+                   help="instead: the peak resident memory of the learner, each actor and the balancer the run "
+                        "recorded, and whether it grew from step FROM_STEP (default 100) to the end")
     p.set_defaults(func=_cmd_diagnose)
 
     p = sub.add_parser("ray-config", help="print the Ray system config a cluster head needs (ray start --system-config)")

@@ -30,7 +30,8 @@ NECK = ("neck_x", "neck_y", "neck_z")
 #: Run fields that say where a run is hosted and watched and how it handles failures, not what it
 #: computes: a resumed run, an evaluated or exported one and an experiment's run folder may differ in them.
 HOSTING_FIELDS = ("out", "address", "metrics_port", "tensorboard", "status_every", "connect_timeout", "device", "sim_threads",
-                  "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "learner_placement")
+                  "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "learner_placement",
+                  "memory_every")
 
 
 class ConfigError(ValueError):
@@ -104,6 +105,9 @@ class RunConfig:
     # step independently, so the results do not depend on it.
     sim_threads: int = 2
     status_every: int = 1
+    # Learner steps between records of the processes' resident memory (learner, each actor, balancer); the
+    # first and last step of a run always carry them.
+    memory_every: int = 50
     # A dead rollout actor is recreated and its batch sampled again; more than max_actor_restarts
     # restarts within actor_restart_window learner steps stop the run with a checkpoint.
     max_actor_restarts: int = 3
@@ -119,7 +123,8 @@ class RunConfig:
 
     def __post_init__(self):
         for name in ("iterations", "actors", "envs_per_actor", "horizon", "checkpoint_every",
-                     "learner_threads", "sim_threads", "status_every", "actor_restart_window"):
+                     "learner_threads", "sim_threads", "status_every", "actor_restart_window",
+                     "memory_every"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"run.{name} = {v!r}: expected an integer >= 1")
@@ -320,7 +325,7 @@ def _preset(name: str, **run_overrides: Any) -> TrainConfig:
         network = NetworkConfig()
         batch = run.transitions_per_iteration
         ppo = PPOConfig(clip_eps=0.2, actor_lr=1.5e-4, critic_lr=5e-4, gamma=0.99, lam=0.95, epochs=1,
-                        minibatch_size=min(1024, batch), bound_loss_coef=10.0)
+                        minibatch_size=min(1024, batch), bound_loss_coef=10.0, desired_kl=0.02)
         amp = AMPConfig(form="lsgan", gp_weight=10.0, disc_lr=5e-5, disc_epochs=1, replay_size=100_000,
                         disc_minibatch_size=min(4096, batch))
     balancer = BalancerConfig(schedule=schedule, alpha=alpha, update_interval=update_interval,

@@ -37,6 +37,7 @@ RANGES: dict[str, Range] = {
     "run.learner_threads": Range(1, 1024),
     "run.sim_threads": Range(1, 1024),
     "run.status_every": Range(1, 10**8),
+    "run.memory_every": Range(1, 10**8),
     "run.max_actor_restarts": Range(0, 10**6),
     "run.actor_restart_window": Range(1, 10**8),
     "run.connect_timeout": Range(0.001, _WEEK, "seconds"),
@@ -80,6 +81,8 @@ RANGES: dict[str, Range] = {
     "ppo.target_kl": Range(1e-6, 100),
     "ppo.adam_eps": Range(1e-12, 1),
     "ppo.max_behaviour_weight": Range(1, 1e3),
+    "ppo.desired_kl": Range(1e-6, 100),
+    "ppo.actor_lr_range": Range(1e-9, 1),
     # amp
     "amp.disc_lr": Range(1e-9, 1),
     "amp.gp_weight": Range(0, 1e4),

@@ -64,6 +64,12 @@ GAUGES = (
     Exported("grad_penalty", "grad_penalty", "Discriminator gradient penalty"),
     Exported("style_reward_zero_share", "style_reward_zero_ratio", "Share of transitions with zero style reward"),
 )
+#: The memory figures (MB; VmRSS and VmHWM) that a record carries every ``run.memory_every`` steps and at
+#: the first and last step of a training process (learner.app.trainer): the learner's process (the
+#: ``phased-amp train`` driver, or the Ray task a cluster placement runs it in), the rollout actors' (the
+#: largest; ``*_each``: a list by actor index) and the balancer service's.
+MEMORY_KEYS = ("learner_rss_mb", "learner_peak_rss_mb", "actor_rss_mb", "actor_peak_rss_mb",
+               "actor_rss_mb_each", "actor_peak_rss_mb_each", "balancer_rss_mb", "balancer_peak_rss_mb")
 #: Record keys holding a run total (they survive a resume), exported as counters.
 RUN_TOTALS = (
     Exported("env_steps", "env_steps", "Env steps trained on"),
@@ -140,6 +146,10 @@ class RunMetrics:
                              for m in STEP_COUNTS}
         self._phase = Gauge(f"{LEARNER_PREFIX}_phase", "1 for the balancer phase of the current step",
                             ["phase"], registry=self.registry)
+        self._memory = {kind: Gauge(f"phased_amp_{kind}resident_memory_bytes", f"{doc} of the process (label "
+                                    f"process: learner, balancer, actor-i) when last recorded", ["process"],
+                                    registry=self.registry)
+                        for kind, doc in (("", "Resident memory"), ("peak_", "Peak resident memory"))}
         self.actors = ActorMetrics(self.registry)
         self.address = ""
         self._server = None
@@ -183,6 +193,19 @@ class RunMetrics:
                 self._phase.labels(phase=p).set(1.0 if p == phase else 0.0)
         for batch in batches:
             self.actors.observe(batch)
+        if "learner_rss_mb" in record:
+            self._export_memory(record)
+
+    def _export_memory(self, record: dict[str, Any]) -> None:
+        figures = {"learner": (record.get("learner_rss_mb"), record.get("learner_peak_rss_mb")),
+                   "balancer": (record.get("balancer_rss_mb"), record.get("balancer_peak_rss_mb"))}
+        each = zip(record.get("actor_rss_mb_each") or (), record.get("actor_peak_rss_mb_each") or ())
+        figures.update((f"actor-{i}", pair) for i, pair in enumerate(each))
+        for process, pair in figures.items():
+            for gauge, mb in zip(self._memory.values(), pair):
+                value = finite_number(mb)
+                if value is not None:
+                    gauge.labels(process=process).set(value * 2**20)
 
     def actor_restarted(self, actor_id: str) -> None:
         """Count one recreation of the rollout actor ``actor_id`` (``phased_amp_actor_restarts_total``)."""
@@ -215,3 +238,71 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return records
+
+
+#: A process "grew" when its resident memory at the end exceeds that at the report's first step by more than
+#: this share (allocators and caches move it by a few per cent without a leak).
+MEMORY_GROWTH_TOLERANCE = 0.05
+
+
+def memory_report(records: Iterable[dict[str, Any]], from_step: int = 100) -> dict[str, dict[str, Any]]:
+    """Per process (``learner``, ``balancer``, ``actor-i``) of the records' memory figures (:data:`MEMORY_KEYS`):
+    the peak resident memory of the run (the largest VmHWM recorded), the resident memory at the first record
+    at or after ``from_step`` and at the last, their difference, and whether it ``grew`` (by more than
+    :data:`MEMORY_GROWTH_TOLERANCE`). A resumed run's records span two processes: its peaks are the larger
+    of both. ValueError if no record carries the figures."""
+    points: dict[str, list[tuple[int, float | None, float | None]]] = {}
+    for r in records:
+        if "learner_rss_mb" not in r or finite_number(r.get("step")) is None:
+            continue
+        step = int(r["step"])
+        figures = [("learner", r.get("learner_rss_mb"), r.get("learner_peak_rss_mb")),
+                   ("balancer", r.get("balancer_rss_mb"), r.get("balancer_peak_rss_mb"))]
+        each = zip(r.get("actor_rss_mb_each") or (), r.get("actor_peak_rss_mb_each") or ())
+        figures += [(f"actor-{i}", rss, peak) for i, (rss, peak) in enumerate(each)]
+        for process, rss, peak in figures:
+            points.setdefault(process, []).append((step, finite_number(rss), finite_number(peak)))
+    if not points:
+        raise ValueError("no record carries memory figures (learner_rss_mb ...): the run was trained before "
+                         "run.memory_every existed, or logged no step yet")
+    report = {}
+    for process, series in points.items():
+        rss = [(step, value) for step, value, _ in series if value is not None]
+        peaks = [value for _, _, value in series if value is not None]
+        start = next(((step, value) for step, value in rss if step >= from_step), None)
+        end = rss[-1] if rss else None
+        growth = end[1] - start[1] if start is not None and end[0] > start[0] else None
+        report[process] = {"peak_rss_mb": max(peaks) if peaks else None,
+                           "from_step": start[0] if start else None, "rss_mb_from": start[1] if start else None,
+                           "end_step": end[0] if end else None, "rss_mb_end": end[1] if end else None,
+                           "rss_growth_mb": growth,
+                           "grew": None if growth is None else growth > MEMORY_GROWTH_TOLERANCE * start[1]}
+    return report
+
+
+def format_memory_report(report: dict[str, dict[str, Any]], from_step: int) -> str:
+    """The table ``phased-amp diagnose --memory`` prints of a :func:`memory_report`."""
+    def mb(value):
+        return f"{value:10.1f}" if value is not None else f"{'-':>10}"
+
+    lines = [f"{'process':<10} {'peak RSS':>10} {'RSS from':>10} {'RSS end':>10} {'change':>10}  (MB; from the "
+             f"first record at step >= {from_step} to the last)"]
+    grew, unmeasured = [], []
+    for process, f in report.items():
+        span = f"steps {f['from_step']}..{f['end_step']}" if f["rss_growth_mb"] is not None else "no span"
+        change = f"{f['rss_growth_mb']:+10.1f}" if f["rss_growth_mb"] is not None else f"{'-':>10}"
+        lines.append(f"{process:<10} {mb(f['peak_rss_mb'])} {mb(f['rss_mb_from'])} {mb(f['rss_mb_end'])} {change}"
+                     f"  {span}")
+        if f["grew"]:
+            grew.append(process)
+        elif f["grew"] is None:
+            unmeasured.append(process)
+    tolerance = f"{MEMORY_GROWTH_TOLERANCE:.0%}"
+    if len(unmeasured) == len(report):
+        lines.append(f"no two memory records at or after step {from_step}: growth not measured")
+    else:
+        lines.append(f"grew by more than {tolerance}: {', '.join(grew)}" if grew else
+                     f"no process grew by more than {tolerance}")
+        if unmeasured:
+            lines.append(f"not measured (no two records at or after step {from_step}): {', '.join(unmeasured)}")
+    return "\n".join(lines)

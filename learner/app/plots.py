@@ -26,6 +26,8 @@ PANELS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[tuple[str, str], ...
     ("policy", (("action_mean_abs", "mean |action mean|"), ("action_std", "action std")),
      (("grad_penalty", "disc gradient penalty"),)),
     ("seconds per step", (("sample_seconds", "sampling"), ("learner_seconds", "learner")), ()),
+    ("resident memory (MB)", (("learner_rss_mb", "learner"), ("actor_rss_mb", "actors (largest)"),
+                              ("balancer_rss_mb", "balancer")), ()),
 )
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import threading
@@ -15,6 +16,7 @@ import torch
 
 from actors.batch import motion_library
 from actors.env import HumanoidEnv
+from actors.process_memory import memory_of_actor, process_memory
 from actors.ray_setup import ClusterUnreachable, start_ray
 from balancer import BalancerError
 from balancer.client import BalancerClient
@@ -22,7 +24,7 @@ from learner.amp_ppo import AMPPPO
 from learner.app.checkpoint import CheckpointError, list_checkpoints, save_checkpoint, to_numpy_tree, to_torch_tree
 from learner.app.config import ConfigError, TrainConfig, resolve_device
 from learner.app.files import write_atomic
-from learner.app.monitoring import RunMetrics
+from learner.app.monitoring import RunMetrics, finite_number
 from learner.app.rollout_pool import ActorFailure, RolloutPool
 from learner.app.run_folder import drop_metrics_from, read_resume_state, write_endpoints, write_run_folder
 from learner.app.run_lock import lock_run_folder
@@ -30,6 +32,10 @@ from learner.app.tensorboard_log import TENSORBOARD_DIR
 from nets.networks import ActorCritic, Discriminator
 from protocol.messages import make_codec
 from protocol.records import ReportAck, Weights
+
+
+#: Seconds to wait for a process's memory figures (answered in milliseconds unless its node hangs).
+_MEMORY_TIMEOUT = 10.0
 
 
 class Trainer:
@@ -50,6 +56,9 @@ class Trainer:
     (keeping the moving averages of the batch it saw first). Restarts are counted
     (``actor_restarts``); more than ``run.max_actor_restarts`` within ``run.actor_restart_window``
     steps stop the run after a checkpoint (:class:`ActorFailure` if even the step cannot finish).
+
+    Every ``run.memory_every`` steps, and at the first and last step, the record carries the resident and peak
+    resident memory of this process, each rollout actor and the balancer service (``monitoring.MEMORY_KEYS``).
 
     From the cluster's answer to ``close`` the process holds the run folder's lock
     (:mod:`learner.app.run_lock`): a folder another process trains in is RunFolderBusy, nothing written.
@@ -161,6 +170,25 @@ class Trainer:
             acks = [self.balancer.handle.report.remote(r) for r in reports]
             return batches, self._balancer_call("settle", reports, acks)
 
+    def _ask_memory(self) -> tuple[list, Any]:
+        """Ask each rollout actor and the balancer service for its process's memory; asked between batches,
+        while they are idle, so that the answers come at once."""
+        balancer = self.balancer.handle.__ray_call__.remote(memory_of_actor)  # the balancer imports no actors
+        return [a.memory.remote() for a in self.pool.actors], balancer
+
+    def _memory_figures(self, asked: tuple[list, Any]) -> dict[str, Any]:
+        """The record's memory figures (monitoring.MEMORY_KEYS) from the answers to :meth:`_ask_memory` and this
+        process's own (the learner's); NaN (null in the record) for a process that died meanwhile."""
+        actor_refs, balancer_ref = asked
+        actors = [_memory_answer(ref) for ref in actor_refs]
+        balancer, learner = _memory_answer(balancer_ref), process_memory()
+        rss, peak = [a["rss_mb"] for a in actors], [a["peak_rss_mb"] for a in actors]
+        return {"learner_rss_mb": learner["rss_mb"], "learner_peak_rss_mb": learner["peak_rss_mb"],
+                "actor_rss_mb": _largest(rss), "actor_peak_rss_mb": _largest(peak),
+                "actor_rss_mb_each": [finite_number(v) for v in rss],
+                "actor_peak_rss_mb_each": [finite_number(v) for v in peak],
+                "balancer_rss_mb": balancer["rss_mb"], "balancer_peak_rss_mb": balancer["peak_rss_mb"]}
+
     def _balancer_call(self, method: str, *args) -> Any:
         """A balancer client call (which restarts a lost service), tried again while the restart itself
         fails: Ray may place the new service on a node that is being lost too, and keeps the old one's
@@ -188,6 +216,7 @@ class Trainer:
         """
         cfg = self.config
         until = cfg.run.iterations if until is None else min(until, cfg.run.iterations)
+        first_step = self.step
         pending, next_weights = None, None
         start_time = time.perf_counter()
         last = None
@@ -210,6 +239,10 @@ class Trainer:
                     too_many_restarts = self.pool.too_many_restarts()
                     ends_with_save = ((self.step + 1) % cfg.run.checkpoint_every == 0 or self.step + 1 == until
                                       or stop_signal() is not None or too_many_restarts)
+                    memory = None
+                    if (self.step % cfg.run.memory_every == 0 or self.step in (first_step, until - 1)
+                            or stop_signal() is not None or too_many_restarts):
+                        memory = self._ask_memory()  # before the overlapped batch: the actors are idle now
                     if cfg.run.overlap and not ends_with_save:
                         # The actors sample step s + 1 with the pre-update policy and step s + 1's weights
                         # while the learner learns from batch s.
@@ -236,6 +269,8 @@ class Trainer:
                               "sample_seconds": max(b["sample_seconds"] for b in batches),
                               "learner_seconds": learner_seconds,
                               **_episode_stats(batches), **stats}
+                    if memory is not None:
+                        record.update(self._memory_figures(memory))
                     self.metrics.log(record, batches)
                     last = record
                     self.step += 1
@@ -311,6 +346,18 @@ class Trainer:
             self._folder_lock.release()
 
 
+def _memory_answer(ref) -> dict[str, float]:
+    try:
+        return ray.get(ref, timeout=_MEMORY_TIMEOUT)
+    except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+        return {"rss_mb": math.nan, "peak_rss_mb": math.nan}
+
+
+def _largest(values: list[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return max(finite) if finite else math.nan
+
+
 def _episode_stats(batches: list[dict]) -> dict[str, float]:
     """The episodes that ended in ``batches``: count, mean length, fall rate; targets reached in them."""
     eps = {k: sum(b["episodes"][k] for b in batches) for k in batches[0]["episodes"]}
@@ -357,4 +404,6 @@ def _status_line(r: dict, total: int) -> str:
             f"w {r['w_task']:.3f}/{r['w_style']:.3f} (v{r['weights_version']}, {r['phase']})  "
             f"ep len {r['episode_length_mean']:.0f}  disc acc {r['disc_agent_acc']:.2f}/{r['disc_demo_acc']:.2f}"
             + (f"  actors on {r['actor_nodes']} node(s), {r['actor_restarts']} restart(s)"
-               if r["actor_restarts"] or r["actor_nodes"] > 1 else ""))
+               if r["actor_restarts"] or r["actor_nodes"] > 1 else "")
+            + (f"  RSS MB learner {r['learner_rss_mb']:.0f} actors {r['actor_rss_mb']:.0f} "
+               f"balancer {r['balancer_rss_mb']:.0f}" if "learner_rss_mb" in r else ""))
