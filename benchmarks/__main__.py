@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-PARTS = ("motions", "actors", "balancer", "learner", "tensorboard")
+PARTS = ("motions", "actors", "balancer", "learner", "tensorboard", "scaling", "projection")
 
 
 def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:
