@@ -1,10 +1,8 @@
-"""Benchmark of the learning side: the learner update against bare passes over the same networks, and the
-whole system against its actors sampling alone, measured side by side in one run on this machine."""
+"""Benchmark of the learning side: the learner update against bare passes over the same networks, measured
+side by side in one run on this machine (the whole system against its sampling alone: ``bench train``)."""
 from __future__ import annotations
 
-import tempfile
 import time
-from pathlib import Path
 
 import torch
 
@@ -12,7 +10,6 @@ from actors.env import HumanoidEnv
 from nets.networks import ActorCritic, Discriminator
 from learner.amp import AMPDiscriminatorTrainer
 from learner.app.config import preset_config
-from learner.app.monitoring import read_metrics
 from learner.ppo import PPO
 from learner.storage import RolloutStorage
 
@@ -85,40 +82,6 @@ def _bare_rate(cfg, sizes: tuple[int, int, int], seconds: float, ppo_mb: int, di
     return samples / (time.perf_counter() - start)
 
 
-def _system_rates(seconds: float) -> tuple[float, float]:
-    import ray
-
-    from benchmarks.actors import actors_rate
-    from learner.app.trainer import Trainer
-
-    with tempfile.TemporaryDirectory() as tmp:
-        probe = preset_config("default", iterations=3, out=str(Path(tmp) / "probe"))
-        t0 = time.perf_counter()
-        trainer = Trainer(probe, Path(tmp) / "probe", quiet=True)  # also warms up Ray and the imports
-        trainer.train()
-        per_step = (time.perf_counter() - t0) / 3
-        trainer.close()
-        # One uninterrupted overlapped train() call (a checkpoint only at its end), timed over the steps
-        # after the first from the run's own metrics records.
-        iterations = max(10, int(2 * seconds / min(per_step, 1.0)))
-        run_dir = Path(tmp) / "run"
-        cfg = preset_config("default", iterations=iterations, out=str(run_dir), overlap=True,
-                            checkpoint_every=iterations, update_interval=10)
-        trainer = Trainer(cfg, run_dir, quiet=True)
-        try:
-            trainer.train()
-            records = read_metrics(run_dir / "metrics.jsonl")
-            train_rate = ((records[-1]["env_steps"] - records[0]["env_steps"])
-                          / sum(r["iteration_seconds"] for r in records[1:]))
-            weights = trainer.balancer.step(trainer.step)
-            ref = ray.put(trainer.algorithm.broadcast(weights.version))
-            steps_per_call = cfg.run.horizon * cfg.run.envs_per_actor
-            sample_rate = actors_rate(ref, trainer.actors, seconds * 2, steps_per_call)
-        finally:
-            trainer.close()
-    return train_rate, sample_rate
-
-
 def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
     """Flat dict of floats:
 
@@ -126,23 +89,15 @@ def run_benchmark(seconds: float = 2.0) -> dict[str, float]:
       over the batch plus the discriminator epochs with gradient penalty and replay), default preset sizes;
     - ``learner_bare_samples_per_s``: the same number of forward/backward/Adam passes over the same network
       sizes, with nothing else (no losses beyond a mean, no GAE, no penalty), on the same threads;
-    - ``learner_update_efficiency`` = update / bare (target >= 0.7);
-    - ``train_env_steps_per_s``: the whole system (`Trainer`, default preset: 1 actor x 32 envs, a one-thread
-      learner, overlap on) in env steps per second, next to ``sampling_only_env_steps_per_s`` (the same actor
-      sampling with nothing else running), and
-      ``train_keeps_fraction`` = train / sampling-only (target >= 0.6).
+    - ``learner_update_efficiency`` = update / bare (target >= 0.7).
     """
     cfg = preset_config("default", iterations=100)
     torch.set_num_threads(cfg.run.learner_threads)
     sizes = _sizes(cfg)
     update, ppo_mb, disc_mb = _update_rate(cfg, sizes, seconds * 2)
     bare = _bare_rate(cfg, sizes, seconds * 2, ppo_mb, disc_mb)
-    train_rate, sample_rate = _system_rates(seconds)
     return {
         "learner_update_samples_per_s": update,
         "learner_bare_samples_per_s": bare,
         "learner_update_efficiency": update / bare,
-        "train_env_steps_per_s": train_rate,
-        "sampling_only_env_steps_per_s": sample_rate,
-        "train_keeps_fraction": train_rate / sample_rate,
     }
