@@ -17,6 +17,7 @@ from protocol.messages import encode_report, make_codec, unpack_normalizer
 from protocol.records import RewardReport
 
 from .env_config import EnvConfig
+from .process_memory import process_memory
 from .vec_env import VecHumanoidEnv
 
 
@@ -87,6 +88,11 @@ class RolloutWorker:
         on_ray = ray.is_initialized()
         return {"pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id() if on_ray else None,
                 "node_ip": ray.util.get_node_ip_address() if on_ray else None}
+
+    def memory(self) -> dict[str, float]:
+        """This actor process's resident and peak resident memory in MB (``rss_mb``, ``peak_rss_mb``; NaN
+        without ``/proc``)."""
+        return process_memory()
 
     def _balancer_handle(self):
         if self._balancer is None and self._balancer_name is not None:

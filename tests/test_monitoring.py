@@ -89,6 +89,7 @@ def test_metric_names_pass_promtool_check_metrics(tmp_path, free_port):
     promtool = shutil.which("promtool")
     assert promtool, "promtool is missing: `make test` installs Debian's prometheus package"
     record = {key: 0.5 for key in [m.key for m in GAUGES + RUN_TOTALS + STEP_COUNTS]}
+    record.update(learner_rss_mb=0.5, learner_peak_rss_mb=0.5, actor_rss_mb_each=[0.5], actor_peak_rss_mb_each=[0.5])
     metrics = RunMetrics(tmp_path / "metrics.jsonl", metrics_port=free_port())
     balancer = BalancerMetrics()
     try:
