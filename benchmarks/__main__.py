@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-PARTS = ("motions", "actors", "balancer", "learner", "train", "tensorboard", "scaling", "projection")
+PARTS = ("motions", "actors", "balancer", "learner", "train", "tensorboard", "rllib", "scaling", "projection")
 
 #: Parts that `all` leaves out: they take minutes (``learn`` trains a run for --minutes).
 LONG_PARTS = ("learn",)

@@ -341,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="run the shipped benchmarks (ratios measured side by side); `all` runs "
                                      "every part but learn (minutes of training)")
     p.add_argument("part", nargs="?", default="all",
-                   choices=("motions", "actors", "balancer", "learner", "train", "tensorboard", "learn", "all"))
+                   choices=("motions", "actors", "balancer", "learner", "train", "tensorboard", "rllib", "learn", "all"))
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
     p.add_argument("--minutes", type=float, default=15.0,
