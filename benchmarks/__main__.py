@@ -1,5 +1,5 @@
 """``python -m benchmarks [PART|all] [--json FILE] [--seconds S]`` (``learn [--minutes M] [--seed N] [--from-run
-DIR]``, which `all` leaves out): runs the benchmarks and prints each figure (``phased-amp bench`` calls :func:`run`)."""
+DIR]`` and ``scaling``, which `all` leaves out): runs the benchmarks and prints each figure (``phased-amp bench`` calls :func:`run`)."""
 from __future__ import annotations
 
 import argparse
@@ -8,10 +8,10 @@ import json
 import sys
 from pathlib import Path
 
-PARTS = ("motions", "actors", "balancer", "learner", "train", "tensorboard", "rllib", "scaling", "projection")
+PARTS = ("motions", "actors", "balancer", "learner", "train", "tensorboard", "rllib", "projection")
 
 #: Parts that `all` leaves out: they take minutes (``learn`` trains a run for --minutes).
-LONG_PARTS = ("learn",)
+LONG_PARTS = ("learn", "scaling")
 
 
 def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:

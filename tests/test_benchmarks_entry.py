@@ -25,3 +25,12 @@ def test_python_m_benchmarks_runs_the_balancer_part(tmp_path):
 def test_phased_amp_bench_runs_the_checkouts_benchmarks(tmp_path):
     figures = _run([str(BIN / "phased-amp"), "bench", "motions"], tmp_path / "m.json")
     assert figures["motions_amp_obs_per_s"] > 0 and figures["motions_mj_forward_per_s"] > 0
+
+
+def test_phased_amp_bench_offers_every_part_of_python_m_benchmarks():
+    from benchmarks.__main__ import LONG_PARTS, PARTS
+    from learner.app.cli import build_parser
+
+    bench = build_parser()._subparsers._group_actions[0].choices["bench"]
+    part = next(a for a in bench._actions if a.dest == "part")
+    assert set(part.choices) == set(PARTS + LONG_PARTS + ("all",))
