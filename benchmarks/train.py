@@ -43,7 +43,7 @@ def _sampling_actors(cfg: TrainConfig) -> list:
     """Rollout actors built as the run's pool builds them, reporting to no balancer (so that sampling
     with them leaves the trained run's balancer alone)."""
     rc, net = cfg.run, cfg.network
-    return [RolloutActor.options(num_cpus=rc.sim_threads).remote(
+    return [RolloutActor.remote(
         actor_id=f"bench-sampling-{i}", env_config=cfg.env.to_dict(), num_envs=rc.envs_per_actor,
         horizon=rc.horizon, seed=actor_seed(rc.seed, i, 0), policy_hidden=net.policy_hidden,
         disc_hidden=net.disc_hidden, activation=net.activation, init_log_std=net.init_log_std,
@@ -112,7 +112,7 @@ def run_benchmark(seconds: float = 2.0, *, rounds: int = ROUNDS, measured_steps:
                             "checkpoint_every": iterations, **sizes}
         configs = {"old": old_default(**run("old")), "new": new_default(**run("new"))}
         # Every actor (both runs' and the sampling ones) is placed at once; only one set works at a time.
-        cpus = configs["old"].run.local_cpus + 2 * configs["new"].run.local_cpus
+        cpus = configs["old"].run.actors + 2 * configs["new"].run.actors  # one CPU per actor
         started = start_ray(num_cpus=cpus)
         if not started and ray.cluster_resources().get("CPU", 0) < cpus:
             raise RuntimeError(f"bench train: the Ray this process runs has fewer than the {cpus} CPUs the two "

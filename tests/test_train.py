@@ -180,7 +180,10 @@ def test_bad_config_is_rejected_at_the_entry_point(tmp_path, capsys):
 
 
 def test_balancer_killed_mid_run_is_restarted_with_its_state(ray_local, tmp_path):
-    kw = dict(iterations=8, actors=1, envs_per_actor=4, horizon=16, update_interval=1, checkpoint_every=100, seed=2)
+    # Synchronous: a train(until=...) call ends with a checkpoint and nothing in flight, so with overlap the
+    # crashed run's batches after each call would be sampled one policy version later than the straight run's.
+    kw = dict(iterations=8, actors=1, envs_per_actor=4, horizon=16, update_interval=1, checkpoint_every=100, seed=2,
+              overlap=False)
     straight = Trainer(preset_config("default", out=str(tmp_path / "a"), **kw), tmp_path / "a", quiet=True)
     try:
         straight.train()

@@ -163,7 +163,7 @@ def _learner_placement(config) -> str:
     from learner.app.learner_placement import choose_placement
 
     try:
-        start_ray(rc.address, num_cpus=max(2, rc.local_cpus), log_to_driver=True, connect_timeout=rc.connect_timeout)
+        start_ray(rc.address, num_cpus=max(2, rc.actors), log_to_driver=True, connect_timeout=rc.connect_timeout)
     except ClusterUnreachable as exc:
         raise ConfigError(str(exc)) from None
     return choose_placement(config, torch.cuda.is_available(), _cluster_gpus())
@@ -411,7 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs-per-actor", type=int, default=None, help="environments per actor (default preset 64, paper 32)")
     p.add_argument("--learner-threads", type=int, default=None, help="torch threads of the learner (default 1)")
     p.add_argument("--sim-threads", type=int, default=None,
-                   help="physics threads per actor, CPUs each actor asks Ray for (default 1)")
+                   help="physics threads per actor (default 2: one actor fills 2 cores; with one actor per core, 1)")
     p.add_argument("--horizon", type=int, default=None, help="control steps per actor batch (default preset 64, paper 32)")
     p.add_argument("--preset", choices=("default", "paper"), default="default")
     p.add_argument("--style-form", choices=("lsgan", "bce"), default=None, help="style reward form (default lsgan)")

@@ -101,8 +101,9 @@ class RunConfig:
     overlap: bool = False
     checkpoint_every: int = 25
     learner_threads: int = 1
-    # Threads stepping each actor's envs (mujoco.batch); an actor asks Ray for this many CPUs. The envs
-    # step independently, so the results do not depend on it.
+    # Threads stepping each actor's envs (mujoco.batch), inside the one CPU an actor asks Ray for (as torch's
+    # threads in a one-CPU actor): with one actor per core, set 1. The envs step independently, so the
+    # results do not depend on it.
     sim_threads: int = 2
     status_every: int = 1
     # Learner steps between records of the processes' resident memory (learner, each actor, balancer); the
@@ -147,11 +148,6 @@ class RunConfig:
             raise ConfigError(f"run.metrics_port = {self.metrics_port!r}: expected 0..65534 (0 = any free port)")
         if not isinstance(self.tensorboard, bool):
             raise ConfigError(f"run.tensorboard = {self.tensorboard!r}: expected true or false")
-
-    @property
-    def local_cpus(self) -> int:
-        """The CPUs the actors ask for, which a local single-node Ray must offer."""
-        return self.actors * self.sim_threads
 
     @property
     def transitions_per_iteration(self) -> int:

@@ -53,7 +53,7 @@ class RolloutPool:
         rc, net = self.config.run, self.config.network
         restarts = self.restarts[i]
         options = {"name": f"{self._name}-actor-{i}" + (f"-restart-{restarts}" if restarts else ""),
-                   "namespace": self._namespace, "num_cpus": rc.sim_threads}
+                   "namespace": self._namespace}
         if rc.actors > 1:
             options["scheduling_strategy"] = "SPREAD"  # across nodes: losing one node loses fewer actors
         return RolloutActor.options(**options).remote(

@@ -75,7 +75,7 @@ class Trainer:
         self.codec = make_codec()
         resume_state = read_resume_state(self.run_dir, config) if resume else None
         try:  # nothing is written to the run folder before the cluster answers
-            self._owns_ray = start_ray(rc.address, num_cpus=max(2, rc.local_cpus), log_to_driver=True,
+            self._owns_ray = start_ray(rc.address, num_cpus=max(2, rc.actors), log_to_driver=True,
                                        connect_timeout=rc.connect_timeout)
         except ClusterUnreachable as exc:
             raise ConfigError(str(exc)) from None
