@@ -51,14 +51,15 @@ def _sampling_actors(cfg: TrainConfig) -> list:
 
 
 def _block(trainer, steps: int, skip: int) -> tuple[list[int], dict]:
-    """Train ``skip + steps`` more steps in one ``train`` call: the learner steps to measure and the
-    call's last record."""
+    """Train ``skip + steps + 1`` more steps in one ``train`` call: the learner steps to measure and the
+    call's last record. The call's last step is not measured: it ends with a checkpoint and, overlapped,
+    samples nothing while it learns."""
     first = trainer.step + skip
-    summary = trainer.train(until=first + steps)
+    summary = trainer.train(until=first + steps + 1)
     problem = summary["gave_up"] or summary["non_finite"] or (summary["interrupted"] and "interrupted")
     if problem:
         raise RuntimeError(f"bench train: the {trainer.config.run.out} run stopped: {problem}")
-    return list(range(first, trainer.step)), summary["final"]
+    return list(range(first, trainer.step - 1)), summary["final"]
 
 
 def _rate(records: list[dict], steps: list[int]) -> float:
@@ -83,9 +84,9 @@ def run_benchmark(seconds: float = 2.0, *, rounds: int = ROUNDS, measured_steps:
     third measurement per round. Round ``r`` runs old, new, sampling for even ``r`` and the reverse for
     odd ``r`` (ABBA), so a linear drift of this host's load weighs on the three alike.
 
-    Each block is one ``train(until=...)`` call (a checkpoint at its end, not timed); its first step,
-    which starts with no batch in flight, is not measured, nor are the first ``WARMUP`` steps of each
-    trainer: the figures are the steady state. Each preset gets ``measured_steps`` measured steps
+    Each block is one ``train(until=...)`` call; its first step, which starts with no batch in flight, and
+    its last, which ends with a checkpoint and samples nothing while it learns, are not measured, nor are
+    the first ``WARMUP`` steps of each trainer: the figures are the steady state. Each preset gets ``measured_steps`` measured steps
     (default ``max(MIN_MEASURED_STEPS, STEPS_PER_SECOND x seconds)``), split over the rounds. Rates are
     env steps over ``iteration_seconds`` from the runs' own ``metrics.jsonl`` records. The sampling alone:
     actors built as the new run's pool builds them (no balancer to report to), put in the new run's
@@ -103,7 +104,7 @@ def run_benchmark(seconds: float = 2.0, *, rounds: int = ROUNDS, measured_steps:
     """
     measured = measured_steps or max(MIN_MEASURED_STEPS, math.ceil(STEPS_PER_SECOND * seconds))
     per_block = max(1, math.ceil(measured / rounds))
-    iterations = WARMUP + rounds * (BLOCK_SKIP + per_block)
+    iterations = WARMUP + rounds * (BLOCK_SKIP + per_block + 1)
     sizes = {k: v for k, v in (("envs_per_actor", envs_per_actor), ("horizon", horizon)) if v is not None}
     from learner.app.trainer import Trainer
 

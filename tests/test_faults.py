@@ -16,7 +16,9 @@ from learner.app.monitoring import read_metrics
 from learner.app.trainer import Trainer
 from protocol.messages import decode_weights
 
-SMALL = dict(envs_per_actor=4, horizon=16, update_interval=2)
+# Synchronous sampling: the kills below are timed by the step whose batch is asked for, which with overlap
+# (the default) is asked for during the step before.
+SMALL = dict(envs_per_actor=4, horizon=16, update_interval=2, overlap=False)
 
 
 def _kill_at(trainer: Trainer, step: int, actor: int) -> dict:
@@ -135,7 +137,7 @@ def test_actors_that_keep_dying_stop_the_run_with_a_checkpoint(ray_local, tmp_pa
     monkeypatch.setattr(Trainer, "__init__", init_then_arm)
     out = tmp_path / "run"
     rc = main(["train", "--iterations", "10", "--actors", "2", "--envs-per-actor", "4", "--horizon", "16",
-               "--out", str(out)])
+               "--no-overlap", "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 3, err
     lines = [line for line in err.splitlines() if line.startswith("phased-amp train:")]
