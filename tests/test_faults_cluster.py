@@ -86,7 +86,7 @@ def test_training_goes_on_when_a_worker_node_is_lost(tmp_path, free_port):
     lost_on, placed_on = re.findall(r"on node \S+ \((\w+)\)", lost[0])
     assert lost_on != placed_on  # re-placed on the head
     status = [line for line in log.splitlines() if line.startswith("step ")]
-    assert status[-1].endswith("actors on 1 node(s), 1 restart(s)")
+    assert "actors on 1 node(s), 1 restart(s)" in status[-1]  # the last line also carries the memory figures
     restart_step = next(r["step"] for r in records if r["actor_restarts"] == 1)
     print(f"\nworker node's raylet SIGKILLed after {killed_after} steps; the restart came at step {restart_step}, "
           f"which took {records[restart_step]['iteration_seconds']:.1f} s; the run finished {run_seconds:.1f} s "
