@@ -29,8 +29,10 @@ def test_bad_schedules_are_refused(kw, words):
 
 
 def test_actors_sample_and_the_learner_learns_with_the_scheduled_std(ray_local, tmp_path):
+    # Synchronous: with overlap the update of step s already has step s + 1's std (the broadcast of batch
+    # s + 1 is made before it), and the lagged batch's own std enters through the behaviour weights.
     cfg = preset_config("default", iterations=4, actors=1, envs_per_actor=4, horizon=16, checkpoint_every=100,
-                        out=str(tmp_path / "run"))
+                        out=str(tmp_path / "run"), overlap=False)
     cfg = cfg.with_settings(["network.init_log_std=-2.0", "network.final_log_std=-3.0",
                              "ppo.minibatch_size=64", "amp.disc_minibatch_size=64"])
     trainer = Trainer(cfg, tmp_path / "run", quiet=True)

@@ -147,7 +147,9 @@ class Trainer:
 
     def _broadcast(self, weights: Weights, step: int) -> ray.ObjectRef:
         log_std = self.config.network.log_std_at(step / self.config.run.iterations)
-        if log_std is not None:  # the batch of `step` is sampled, and then learnt from, with this std
+        # The batch of `step` is sampled with this std. Synchronously it is learnt from with it too; overlapped,
+        # the update of step - 1 already runs with it (its batch's own std enters the behaviour weights).
+        if log_std is not None:
             self.algorithm.set_log_std(log_std)
         return ray.put(self.algorithm.broadcast(weights.version, self.codec))
 
