@@ -91,8 +91,8 @@ class AMPPPO:
                                  "weights_version": weights.version,
                                  "trained_rewards": storage.rewards.numpy().copy()}
         storage.compute_returns(self.ppo.config.gamma, self.ppo.config.lam)
-        batch, advantage_weights, lag_stats = storage.flatten(), None, {"behaviour_kl": 0.0,
-                                                                         "behaviour_weight_truncated": 0.0}
+        batch, advantage_weights = storage.flatten(), None
+        lag_stats = {"behaviour_kl": 0.0, "behaviour_weight_truncated": 0.0}
         if batch_version != self.policy_version:  # sampled while the previous update ran: decoupled PPO
             batch, advantage_weights, lag_stats = self.ppo.proximal(batch)
         ppo_stats = self.ppo.update(batch, self.generator, advantage_weights)

@@ -30,8 +30,8 @@ Choices (documented here once)
   the gradients' consistency; the lr lives in the optimiser's state, so checkpoints carry it.
 * A batch sampled by an older policy than the one updated (overlapped sampling) is trained as
   decoupled PPO (Hilton et al. 2022, "Batch size-invariance for policy optimization"): the ratio is
-  taken against the *proximal* policy (the pre-update network, ``log_probs`` recomputed by the
-  caller), and each sample's advantage is weighted by ``pi_prox / pi_behaviour`` (``advantage_weights``,
+  taken against the *proximal* policy (the pre-update network: :meth:`PPO.proximal` recomputes
+  ``log_probs``), and each sample's advantage is weighted by ``pi_prox / pi_behaviour`` (``advantage_weights``,
   truncated at ``max_behaviour_weight``). Since the weight is positive it multiplies the advantage
   inside the clipped surrogate exactly.
 """
@@ -273,8 +273,7 @@ class PPO:
         weights ``pi_prox / pi_behaviour`` for :meth:`update`, and how far the two policies lie apart."""
         device = self.ac.actor.log_std.device
         batch = batch.to(device)
-        prox = torch.cat([self.ac.evaluate(mb.obs, mb.actions)[0]
-                          for mb in _chunks(batch, max(self.config.minibatch_size, 4096))])
+        prox = self.ac.evaluate(batch.obs, batch.actions)[0]
         log_ratio = prox - batch.log_probs
         ratio = torch.exp(log_ratio)
         weights = ratio.clamp(max=self.config.max_behaviour_weight)
@@ -293,8 +292,3 @@ class PPO:
         self.actor_optimizer.load_state_dict(copy.deepcopy(state["actor_optimizer"]))
         self.critic_optimizer.load_state_dict(copy.deepcopy(state["critic_optimizer"]))
         self.num_updates = int(state.get("num_updates", 0))
-
-
-def _chunks(batch: RolloutBatch, size: int):
-    for start in range(0, len(batch), size):
-        yield batch.index(slice(start, start + size))

@@ -29,9 +29,9 @@ NECK = ("neck_x", "neck_y", "neck_z")
 
 #: Run fields that say where a run is hosted and watched and how it handles failures, not what it
 #: computes: a resumed run, an evaluated or exported one and an experiment's run folder may differ in them.
-HOSTING_FIELDS = ("out", "address", "metrics_port", "tensorboard", "status_every", "connect_timeout", "device", "sim_threads",
-                  "actor_start_timeout", "max_actor_restarts", "actor_restart_window", "learner_placement",
-                  "memory_every")
+HOSTING_FIELDS = ("out", "address", "metrics_port", "tensorboard", "status_every", "connect_timeout", "device",
+                  "sim_threads", "actor_start_timeout", "max_actor_restarts", "actor_restart_window",
+                  "learner_placement", "memory_every")
 
 
 class ConfigError(ValueError):
