@@ -3,6 +3,7 @@ records the learner's, every rollout actor's and the balancer service's every ru
 the first and last step (real local Ray); `phased-amp diagnose --memory` reports peaks and growth from them."""
 import json
 import math
+import mmap
 
 import pytest
 
@@ -19,11 +20,15 @@ def test_process_memory_reads_this_process_and_follows_an_allocation():
     before = process_memory()
     assert set(before) == {"rss_mb", "peak_rss_mb"}
     assert 0 < before["rss_mb"] <= before["peak_rss_mb"]
-    block = b"\x01" * (64 * 2**20)  # written, so every page is resident
+    # A fresh anonymous mapping, not the allocator: malloc may hand back pages this process already holds.
+    size = 64 * 2**20
+    block = mmap.mmap(-1, size)
+    for offset in range(0, size, mmap.PAGESIZE):
+        block[offset] = 1  # each page written, so each is resident
     after = process_memory()
     assert after["rss_mb"] - before["rss_mb"] > 48
     assert after["peak_rss_mb"] >= after["rss_mb"]
-    del block
+    block.close()
 
 
 def test_process_memory_parses_the_kernels_kilobytes_and_is_nan_without_proc(tmp_path):
