@@ -48,10 +48,13 @@ MAX_ABS_QVEL = 1e3
 
 
 def motion_library(config: EnvConfig, model: mujoco.MjModel | None = None) -> motions.MotionLibrary:
-    """The motion library of ``config``: its clips, with the AMP observation its envs produce."""
-    return motions.MotionLibrary(list(config.motions), model=model, amp_num_frames=config.amp_num_frames,
+    """The motion library of ``config``: the clips of its motions (shipped names, clip or dataset files) at
+    their dataset weights, with the AMP observation its envs produce. ``mirror_clips`` mirrors every clip."""
+    dataset = motions.load_motions(config.motions, model)
+    mirror = [m or config.mirror_clips for m in dataset.mirror]
+    return motions.MotionLibrary(list(dataset.clips), model=model, amp_num_frames=config.amp_num_frames,
                                  amp_dt=config.control_dt, amp_excluded_joints=config.amp_excluded_joints,
-                                 mirror=config.mirror_clips)
+                                 weights=dataset.weights, mirror=mirror)
 
 
 class HumanoidBatch:

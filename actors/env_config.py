@@ -19,7 +19,7 @@ _RANGE_FIELDS = ("target_distance", "target_angle")
 class EnvConfig:
     """Settings of :class:`actors.env.HumanoidEnv` and :class:`actors.vec_env.VecHumanoidEnv`.
 
-    motions:                 clip names ("walk", "jog", "run") or clip file paths for the motion library
+    motions:                 what --motion names: shipped clips or datasets, clip files or dataset .toml files
                              (reference state initialisation and the target speed v*).
     control_hz, sim_hz:      policy rate and physics rate; sim_hz must be a multiple of control_hz
                              (substeps = sim_hz // control_hz). The model's timestep becomes 1 / sim_hz.

@@ -2,7 +2,8 @@
 the motion library (reference states, demonstrations) and the pose error against a clip.
 
 Modules: model.py (the MJCF), rotations.py (quaternion maths), clip.py (clip files -> MotionClip),
-amp_obs.py (the AMP features), library.py (MotionLibrary), pose_error.py (PoseErrorMetric), errors.py
+amp_obs.py (the AMP features), dataset.py (what --motion names: clips and
+datasets), library.py (MotionLibrary), pose_error.py (PoseErrorMetric), errors.py
 (MotionError), gl.py (MuJoCo's OpenGL backend). This package imports no other package of the project.
 
 Importing the package chooses MuJoCo's OpenGL backend (gl.py) and loads nothing else: the names below
@@ -24,6 +25,8 @@ _EXPORTED_FROM = {
     "KEY_BODIES": "amp_obs", "AmpObservation": "amp_obs", "compute_amp_features": "amp_obs",
     "MotionError": "errors",
     "MotionLibrary": "library",
+    "DATASET_NAMES": "dataset", "SHIPPED_NAMES": "dataset", "load_dataset": "dataset",
+    "load_motions": "dataset", "resolve_motion": "dataset", "describe": "dataset",
 }
 __all__ = list(_EXPORTED_FROM)
 
@@ -44,5 +47,6 @@ if TYPE_CHECKING:
     from .amp_obs import KEY_BODIES, AmpObservation, compute_amp_features
     from .clip import CLIP_NAMES, MotionClip, load_clip, summarise_clips
     from .errors import MotionError
+    from .dataset import DATASET_NAMES, SHIPPED_NAMES, describe, load_dataset, load_motions, resolve_motion
     from .library import MotionLibrary
     from .model import MODEL_PATH, LowestGeomHeight, load_model, lowest_geom_height

@@ -83,6 +83,7 @@ _FRAME_DT_RANGE = (1e-4, 1.0)  # s
 _MAX_SPEED = 100.0         # m/s, root linear velocity per axis
 _MAX_ANGULAR_SPEED = 200.0  # rad/s, root angular velocity and hinge velocities
 _LOOP_VALUES = {"wrap": True, "none": False}
+_NUMBER_TYPES = frozenset((int, float))  # what json gives for numbers; bool, str and None are refused
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,8 +114,11 @@ class MotionClip:
 
     @property
     def speed(self) -> float:
-        """Mean horizontal root speed (m/s): horizontal root displacement over the clip / duration."""
-        return float(np.linalg.norm(self.root_drift[:2]) / self.duration)
+        """Path speed (m/s): the horizontal root travel summed frame to frame, over the duration: a clip that
+        walks in circles keeps its walking speed (for a straight clip, within 1 % of its displacement speed)."""
+        pa, _ = self._free_adr
+        steps = np.diff(self.qpos[:, pa:pa + 2], axis=0)
+        return float(np.linalg.norm(steps, axis=1).sum() / self.duration)
 
     @classmethod
     def from_qpos(cls, name: str, qpos: np.ndarray, frame_dt: float, loop: bool,
@@ -252,8 +256,9 @@ def _read_frames(path: Path) -> tuple[np.ndarray, bool]:
     for i, row in enumerate(rows):
         if not isinstance(row, list) or len(row) != FRAME_WIDTH:
             width = len(row) if isinstance(row, list) else type(row).__name__
-            raise fail(f"frame {i} must be a list of {FRAME_WIDTH} numbers, got {width}")
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
+            raise fail(f"frame {i} must be a list of {FRAME_WIDTH} numbers (a DeepMimic humanoid3d clip), "
+                       f"got {width}: a clip of another skeleton?")
+        if not _NUMBER_TYPES.issuperset(map(type, row)):
             raise fail(f"frame {i} holds a value that is not a number")
     frames = np.array(rows, dtype=np.float64)
     bad = ~np.isfinite(frames)

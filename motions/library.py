@@ -31,7 +31,7 @@ class MotionLibrary:
     def __init__(self, clips: Sequence[MotionClip | str], model: mujoco.MjModel | None = None,
                  amp_num_frames: int = 2, amp_dt: float = 1.0 / 30.0,
                  weights: Sequence[float] | None = None, *, grid_substeps: int = 8,
-                 amp_excluded_joints: Sequence[str] = (), mirror: bool = False):
+                 amp_excluded_joints: Sequence[str] = (), mirror: bool | Sequence[bool] = False):
         if len(clips) == 0:
             raise MotionError("MotionLibrary: needs at least one clip")
         if not (amp_dt > 0 and math.isfinite(amp_dt)):
@@ -39,14 +39,20 @@ class MotionLibrary:
         if int(grid_substeps) < 1:
             raise MotionError(f"MotionLibrary: grid_substeps must be >= 1, got {grid_substeps}")
         self.model = load_model() if model is None else model
-        #: The clips as given; with ``mirror`` each is followed in ``clips`` by its mirror image, at
-        #: the same weight. Pose errors compare against ``source_clips``.
+        #: The clips as given; a clip whose ``mirror`` flag is set (one bool for all, or one per clip) is
+        #: followed in ``clips`` by its mirror image, at the same weight. Pose errors compare against
+        #: ``source_clips``.
         self.source_clips: tuple[MotionClip, ...] = tuple(
             c if isinstance(c, MotionClip) else load_clip(c, self.model) for c in clips)
+        flags = [bool(mirror)] * len(clips) if isinstance(mirror, (bool, np.bool_)) else [bool(m) for m in mirror]
+        if len(flags) != len(clips):
+            raise MotionError(f"MotionLibrary: {len(flags)} mirror flags for {len(clips)} clips")
         self.clips: tuple[MotionClip, ...] = tuple(
-            x for c in self.source_clips for x in ((c, mirrored_clip(c, self.model)) if mirror else (c,)))
-        if mirror and weights is not None:
-            weights = np.repeat(np.asarray(weights, dtype=np.float64).reshape(-1), 2)
+            x for c, m in zip(self.source_clips, flags) for x in ((c, mirrored_clip(c, self.model)) if m else (c,)))
+        if weights is not None:
+            weights = np.asarray(weights, dtype=np.float64).reshape(-1)
+            if weights.shape[0] == len(flags):  # else _normalise_weights names the mismatch
+                weights = np.repeat(weights, [2 if m else 1 for m in flags])
         for c in self.clips:
             if c.qpos.shape[1] != self.model.nq:
                 raise MotionError(f"MotionLibrary: clip {c.name} has nq {c.qpos.shape[1]}, model {self.model.nq}")
@@ -108,7 +114,7 @@ class MotionLibrary:
         return int(self._table.shape[0])
 
     def target_speed(self, clip_id: int) -> float:
-        """Mean horizontal root speed of clip ``clip_id`` (m/s)."""
+        """Path speed of clip ``clip_id`` (m/s; MotionClip.speed)."""
         return self.clips[int(clip_id)].speed
 
     # -- reference states --------------------------------------------------------------------------

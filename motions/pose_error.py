@@ -1,9 +1,10 @@
 """Pose error of simulated humanoid states against a reference clip, heading- and position-invariant.
 
 Reference grid. At construction every clip is sampled on a dense time grid: every clip frame plus
-``substeps - 1`` interpolated points per frame interval (``MotionClip.grid``: linear hinges, slerped
-root rotation), ``(num_frames - 1) * substeps + 1`` states per clip (153 for the walk clip
-with the default 4). For each grid state the features are precomputed from ``mj_kinematics``:
+interpolated points (``MotionClip.grid``: linear hinges, slerped root rotation), ``substeps`` points per
+1/30 s of clip, so a 30 fps clip gets ``substeps - 1`` points between frames (153 states for the walk
+clip with the default 4) and a 120 fps clip its frames alone. For each grid state the features are
+precomputed from ``mj_kinematics``:
 
 * ``positions`` (B, 3): origins (``data.xpos``) of the compared bodies minus the root origin, in the
   root's heading frame (the world turned about +z by the heading, the yaw of the root x axis, as in
@@ -22,19 +23,22 @@ Errors of one simulated state against one grid state:
 * ``joint``: mean over the 28 hinges of ``|angle difference|`` (radians);
 * ``total = 0.1 * position + 0.2 * rotation + 0.7 * joint`` (the seed paper's weighting).
 
-Each simulated state is compared with its *nearest* grid state: the one of least ``total``; the four
-numbers reported are those of that grid state (so a state lying exactly on the clip scores 0, and a
+Each simulated state is compared with its *nearest* grid state: the one of least ``total``, over every
+clip given (a dataset's clips together); the four numbers reported are those of that grid state (so a state lying exactly on the clip scores 0, and a
 state between grid points scores at most the error of the grid spacing, about 1/120 s of motion for
-the 30 fps clips). Because every term is expressed in the root's heading frame, translating the
+the 30 fps clips). The search ranks the whole grid in float32 (torch) and picks among its best
+``_CANDIDATES`` by the exact float64 errors. Because every term is expressed in the root's heading frame, translating the
 character or turning it about the vertical leaves the error unchanged. Velocities play no part.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import mujoco
 import numpy as np
+import torch
 
 from motions import MotionClip, load_model
 from motions.model import ROOT_BODY, body_id, require_free_root
@@ -47,6 +51,10 @@ JOINT_WEIGHT = 0.7
 
 #: Pair-wise work per chunk in the nearest-neighbour search (elements of the largest temporary).
 _CHUNK_ELEMENTS = 4_000_000
+#: Grid states the float32 ranking hands to the exact float64 comparison per simulated state.
+_CANDIDATES = 8
+#: The frame interval ``substeps`` counts in (s).
+_SUBSTEP_BASE_DT = 1.0 / 30.0
 
 
 @dataclass(frozen=True)
@@ -80,7 +88,7 @@ class PoseErrorMetric:
     ``clips``: one :class:`~motions.MotionClip` or several (the nearest state over all of them is used).
     ``model``: the humanoid the clips were converted for (default ``motions.load_model()``); any model
     with the same bodies and joints works (e.g. the environment's prepared copy).
-    ``substeps``: grid points per clip frame interval (>= 1). ``bodies``: names of the bodies whose
+    ``substeps``: grid points per 1/30 s of clip (>= 1; every clip frame is one). ``bodies``: names of the bodies whose
     relative positions are compared (default: all but the world and the root).
     """
 
@@ -112,7 +120,7 @@ class PoseErrorMetric:
 
         qpos, clip_index, times = [], [], []
         for ci, c in enumerate(clips):
-            t, q, _ = c.grid(self.substeps)
+            t, q, _ = c.grid(max(1, math.ceil(self.substeps * c.frame_dt / _SUBSTEP_BASE_DT - 1e-9)))
             qpos.append(q)
             clip_index.append(np.full(t.size, ci, dtype=np.int64))
             times.append(t)
@@ -121,6 +129,7 @@ class PoseErrorMetric:
         self.grid_clip = np.concatenate(clip_index)
         self.grid_time = np.concatenate(times)
         self.reference = self.features(self.grid_qpos)
+        self._tensors: dict[str, torch.Tensor] | None = None
 
     # ------------------------------------------------------------------ features
     @property
@@ -174,18 +183,38 @@ class PoseErrorMetric:
 
     def nearest(self, sim: PoseFeatures) -> dict[str, np.ndarray]:
         """For each simulated state, the errors against the grid state of least total error."""
-        ref = self.reference
-        n, g = len(sim), len(ref)
-        b, j = ref.positions.shape[1], ref.joints.shape[1]
-        chunk = max(1, _CHUNK_ELEMENTS // max(1, g * max(3 * b, j, 4)))
-        best = np.empty(n, dtype=np.int64)
-        for start in range(0, n, chunk):
-            sl = slice(start, min(n, start + chunk))
-            pos = np.linalg.norm(sim.positions[sl, None] - ref.positions[None], axis=-1).mean(axis=-1)
-            rot = quat_angle(sim.root_rotation[sl, None], ref.root_rotation[None])
-            jnt = np.abs(sim.joints[sl, None] - ref.joints[None]).mean(axis=-1)
-            best[sl] = np.argmin(POSITION_WEIGHT * pos + ROTATION_WEIGHT * rot + JOINT_WEIGHT * jnt, axis=1)
-        return self.pairwise(sim, best)
+        n, g = len(sim), self.grid_size
+        if n == 0:
+            return self.pairwise(sim, np.empty(0, dtype=np.int64))
+        k = min(_CANDIDATES, g)
+        ref = self._reference_tensors()
+        positions = torch.as_tensor(sim.positions, dtype=torch.float32).transpose(0, 1)  # (B, N, 3)
+        rotations = torch.as_tensor(sim.root_rotation, dtype=torch.float32)
+        joints = torch.as_tensor(sim.joints, dtype=torch.float32)
+        chunk = max(1, _CHUNK_ELEMENTS // g)
+        candidates = np.empty((n, k), dtype=np.int64)
+        with torch.no_grad():
+            for start in range(0, n, chunk):
+                sl = slice(start, min(n, start + chunk))
+                pos = torch.cdist(positions[:, sl], ref["positions"]).mean(dim=0)
+                rot = 2.0 * torch.acos(torch.clamp((rotations[sl] @ ref["rotations"].T).abs(), max=1.0))
+                jnt = torch.cdist(joints[sl], ref["joints"], p=1) / joints.shape[1]
+                cost = POSITION_WEIGHT * pos + ROTATION_WEIGHT * rot + JOINT_WEIGHT * jnt
+                candidates[sl] = torch.topk(cost, k, dim=1, largest=False).indices.numpy()
+        # Exact errors of the candidates; the float32 ranking only narrows the search.
+        rows = np.repeat(np.arange(n), k)
+        exact = self.pairwise(PoseFeatures(sim.positions[rows], sim.root_rotation[rows], sim.joints[rows]),
+                              candidates.reshape(-1))["total"].reshape(n, k)
+        return self.pairwise(sim, candidates[np.arange(n), np.argmin(exact, axis=1)])
+
+    def _reference_tensors(self) -> dict[str, torch.Tensor]:
+        if self._tensors is None:
+            ref = self.reference
+            self._tensors = {"positions": torch.as_tensor(ref.positions, dtype=torch.float32).transpose(0, 1)
+                             .contiguous(),
+                             "rotations": torch.as_tensor(ref.root_rotation, dtype=torch.float32),
+                             "joints": torch.as_tensor(ref.joints, dtype=torch.float32)}
+        return self._tensors
 
     def _pack(self, position, rotation, joint, index) -> dict[str, np.ndarray]:
         total = POSITION_WEIGHT * position + ROTATION_WEIGHT * rotation + JOINT_WEIGHT * joint

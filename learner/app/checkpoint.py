@@ -23,7 +23,7 @@ POLICY_KIND = "policy"
 POLICY_KEYS = ("format", "format_version", "kind", "step", "env_steps", "policy_version", "ppo", "amp",
                "obs_norm", "amp_norm", "config")
 #: Run-folder files an export copies beside the policy, where the run has them.
-EXPORTED_FILES = ("config.json", "metrics.jsonl", "summary.json", "eval.json", "curves.png")
+EXPORTED_FILES = ("config.json", "motions.json", "metrics.jsonl", "summary.json", "eval.json", "curves.png")
 _NAME = re.compile(r"^step-(\d{7,})\.pt$")
 #: What :func:`learner.app.files.write_atomic` leaves behind when the writer is killed mid-save.
 _PARTIAL = re.compile(r"^\.step-\d{7,}\.pt\.tmp-\d+$")

@@ -16,13 +16,32 @@ import sys
 from pathlib import Path
 
 def _cmd_motions(args: argparse.Namespace) -> int:
-    from motions import summarise_clips
+    from motions import SHIPPED_NAMES, MotionError, describe, load_dataset
 
-    rows = summarise_clips()
-    print(f"{'clip':<6} {'fps':>5} {'frames':>7} {'duration s':>11} {'speed m/s':>10} {'loop':>5}")
-    for r in rows:
-        print(f"{r['name']:<6} {r['fps']:>5.0f} {r['frames']:>7d} {r['duration']:>11.3f} "
-              f"{r['speed']:>10.2f} {str(r['loop']):>5}")
+    if args.motion is None:  # one line per shipped clip and dataset
+        print(f"{'motion':<11} {'clips':>5} {'seconds':>8} {'path speed m/s':>15} {'turns deg':>10}  description")
+        for name in SHIPPED_NAMES:
+            dataset = load_dataset(name)
+            rows = describe(dataset)
+            speeds = sorted(r["speed"] for r in rows)
+            speed = f"{speeds[0]:.2f}" if speeds[0] == speeds[-1] else f"{speeds[0]:.2f}-{speeds[-1]:.2f}"
+            print(f"{name:<11} {len(rows) + sum(r['mirror'] for r in rows):>5} "
+                  f"{sum(r['duration'] * (1 + r['mirror']) for r in rows):>8.1f} {speed:>15} "
+                  f"{max(r['heading_range_deg'] for r in rows):>10.0f}  {dataset.spec.description}")
+        print("(`phased-amp motions NAME|FILE` lists a dataset's clips; `--motion` takes any of these, a clip "
+              "file or a dataset .toml)")
+        return 0
+    try:
+        dataset = load_dataset(args.motion)
+    except MotionError as exc:
+        print(f"phased-amp motions: {exc}", file=sys.stderr)
+        return 2
+    print(f"{dataset.spec.name}: {dataset.spec.description}")
+    print(f"{'clip':<30} {'fps':>4} {'seconds':>8} {'path m/s':>9} {'turns deg':>10} {'loop':>5} {'mirror':>6} "
+          f"{'share':>6}")
+    for r in describe(dataset):
+        print(f"{r['clip']:<30} {r['fps']:>4.0f} {r['duration']:>8.2f} {r['speed']:>9.2f} "
+              f"{r['heading_range_deg']:>10.0f} {str(r['loop']):>5} {str(r['mirror']):>6} {r['share']:>6.3f}")
     return 0
 
 
@@ -55,7 +74,7 @@ def _train_config(args: argparse.Namespace):
     from learner.app.config import ConfigError, TrainConfig, preset_config
 
     if args.out is None:
-        args.out = f"runs/{args.motion or 'walk'}-{args.schedule or 'phased'}"
+        args.out = f"runs/{Path(args.motion or 'walk').stem}-{args.schedule or 'phased'}"
     run_dir = Path(args.out)
     if args.resume:
         given = [f"--{name.replace('_', '-')}" for name in _RUN_SHAPING_FLAGS if getattr(args, name) is not None]
@@ -335,7 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="phased-amp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("motions", help="list the shipped reference clips")
+    p = sub.add_parser("motions", help="list the shipped clips and datasets, or the clips of one")
+    p.add_argument("motion", nargs="?", default=None,
+                   help="a shipped name, a clip file or a dataset .toml: list its clips")
     p.set_defaults(func=_cmd_motions)
 
     p = sub.add_parser("bench", help="run the shipped benchmarks (ratios measured side by side); `all` runs "
@@ -402,7 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_ray_config)
 
     p = sub.add_parser("train", help="train AMP (local Ray by default; --address joins a cluster)")
-    p.add_argument("--motion", choices=("walk", "jog", "run"), default=None, help="reference clip (default walk)")
+    p.add_argument("--motion", default=None, metavar="MOTION",
+                   help="reference motion: walk, jog, run, locomotion (a dataset), a clip file or a dataset "
+                        ".toml (default walk; `phased-amp motions` lists them)")
     p.add_argument("--schedule", choices=("fixed", "ema", "phased"), default=None, help="balancer schedule (default phased)")
     p.add_argument("--alpha", type=float, default=None, help="EMA factor of the balancer (default 0.9)")
     p.add_argument("--update-interval", type=int, default=None, help="learner steps between weight refreshes (default 100)")

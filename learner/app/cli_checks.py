@@ -67,15 +67,14 @@ def check_metrics_ports(port: int | None) -> None:
 
 
 def check_motions_load(config: TrainConfig) -> None:
-    """Every clip of ``config.env.motions`` loads and passes the clip checks."""
-    from motions import MotionError, load_clip, load_model
+    """Every motion of ``config.env.motions`` (clip, dataset) resolves, and each of its clips loads and
+    passes the clip checks."""
+    from motions import MotionError, load_motions
 
-    model = load_model()
-    for motion in config.env.motions:
-        try:
-            load_clip(motion, model)
-        except MotionError as exc:
-            raise ConfigError(f"env.motions: {exc}") from None
+    try:
+        load_motions(config.env.motions)
+    except MotionError as exc:
+        raise ConfigError(f"env.motions: {exc}") from None
 
 
 def check_train_start(config: TrainConfig, run_dir: Path) -> None:

@@ -143,7 +143,8 @@ class RunConfig:
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"run.seed = {self.seed!r}: expected an integer 0 .. {MAX_SEED}")
         if not isinstance(self.motion, str) or not self.motion:
-            raise ConfigError(f"run.motion = {self.motion!r}: expected a clip name or path")
+            raise ConfigError(f"run.motion = {self.motion!r}: expected a shipped motion name, a clip file or "
+                              f"a dataset file")
         if self.metrics_port is not None and not (0 <= self.metrics_port <= 65534):
             raise ConfigError(f"run.metrics_port = {self.metrics_port!r}: expected 0..65534 (0 = any free port)")
         if not isinstance(self.tensorboard, bool):

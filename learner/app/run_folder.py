@@ -21,12 +21,23 @@ def read_resume_state(run_dir: Path, config: TrainConfig) -> dict[str, Any]:
 
 
 def write_run_folder(run_dir: Path, config: TrainConfig) -> None:
-    """Write ``config.json`` and remove what killed saves left behind; the caller holds the folder's lock
-    (:func:`learner.app.run_lock.lock_run_folder`, which creates the folder)."""
+    """Write ``config.json`` and ``motions.json`` and remove what killed saves left behind; the caller holds
+    the folder's lock (:func:`learner.app.run_lock.lock_run_folder`, which creates the folder)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     config.save(run_dir / "config.json")
+    write_atomic(run_dir / "motions.json", json.dumps(motions_record(config), indent=2) + "\n")
     for partial in remove_partial_checkpoints(run_dir):
         print(f"removed {partial}: the partial file of a save that did not finish", flush=True)
+
+
+def motions_record(config: TrainConfig) -> dict[str, Any]:
+    """What the run's motions resolved to: every clip file with its sha256, weight, share, mirror flag,
+    frame rate, duration, path speed and turning range, so a run names the data it trained on."""
+    from motions import describe, load_motions
+
+    dataset = load_motions(config.env.motions)
+    return {"motions": list(config.env.motions), "mirror_clips": config.env.mirror_clips,
+            "clips": describe(dataset)}
 
 
 def drop_metrics_from(path: Path, step: int) -> None:
