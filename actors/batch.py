@@ -10,7 +10,9 @@ Resets: a share ``default_pose_share`` of episodes starts from the default stand
 the others from a reference-clip frame (clip by library weight, time uniform on the StartStates grid).
 The first target lies at a uniform distance in ``target_distance`` and direction in ``target_angle``
 (relative to the heading) from the root; a reached target (< ``target_reached_radius``) is counted and
-replaced the same way. ``v*`` of the task reward is the episode's clip speed unless ``target_speed`` is set.
+replaced the same way, and so, uncounted, is one not reached within ``target_timeout_seconds`` (if set).
+``v*`` of the task reward is the episode's clip speed unless ``target_speed`` is set; the reward's form is
+``task_form`` (actors/task.py).
 
 Physics: one persistent ``mujoco.batch.Batch`` (one MjData per env, stepped in MuJoCo's C loop). A control
 step is ``step(nstep=substeps, stage=mjSTAGE_VEL)``: the substeps, then the position and velocity stages
@@ -96,6 +98,7 @@ class HumanoidBatch:
                                   config.rsi_grid_hz)
         self.floor_contacts = FloorContacts(m, fall_geom_mask(m))
         self._clip_speed = [float(self.library.target_speed(c)) for c in range(self.library.num_clips)]
+        self._target_timeout_steps = int(round(config.target_timeout_seconds * config.control_hz))
 
         self.frame_size = self.amp.frame_size
         self.observation_size = self.frame_size + task.TASK_OBS_SIZE
@@ -131,6 +134,7 @@ class HumanoidBatch:
         self.episode_steps = np.zeros(n, dtype=np.int64)
         self.episode_return = np.zeros(n)
         self.targets_reached = np.zeros(n, dtype=np.int64)
+        self.target_steps = np.zeros(n, dtype=np.int64)  # control steps since the current target was placed
         self.clip_ids = np.zeros(n, dtype=np.int64)
         self.clip_times = np.zeros(n)
         self.from_default_pose = np.zeros(n, dtype=bool)
@@ -261,6 +265,7 @@ class HumanoidBatch:
         self.episode_steps[i] = 0
         self.episode_return[i] = 0.0
         self.targets_reached[i] = 0
+        self.target_steps[i] = 0
         history = self.history[i]
         self.obs[i, :self.frame_size] = history[-1]
         self.obs[i, self.frame_size:] = task.heading_frame_scalar(tx - x, ty - y, heading)
@@ -273,6 +278,7 @@ class HumanoidBatch:
             raise ValueError(f"target_xy must be finite, got {(tx, ty)}")
         heading = root_heading(self.xmat[i, self.root_id])
         self.targets[i] = (tx, ty)
+        self.target_steps[i] = 0
         self.obs[i, self.frame_size:] = task.heading_frame_scalar(tx - float(self.qpos[i, 0]),
                                                                   ty - float(self.qpos[i, 1]), heading)
 
@@ -324,13 +330,22 @@ class HumanoidBatch:
 
         root_xy = qpos[:, 0:2]
         vel_xy = (root_xy - self.prev_root_xy) * cfg.control_hz  # mean velocity over the control step
-        reward, dist = task.reward_and_distance(root_xy, vel_xy, self.targets, self.v_star)
+        if cfg.task_form == "amp":
+            reward, dist = task.reward_and_distance(root_xy, vel_xy, self.targets, self.v_star)
+        else:
+            reward, dist = task.location_reward_and_distance(root_xy, vel_xy, self.targets, self.v_star,
+                                                             cos_h, sin_h)
         self.episode_return += reward
         self.prev_root_xy[:] = root_xy
         reached = dist < cfg.target_reached_radius
-        if reached.any():
-            idx = np.flatnonzero(reached)
-            self.targets_reached[idx] += 1
+        self.target_steps += 1
+        replace = reached
+        if self._target_timeout_steps:
+            replace = reached | (self.target_steps >= self._target_timeout_steps)
+        if replace.any():
+            idx = np.flatnonzero(replace)
+            self.targets_reached[idx] += reached[idx]
+            self.target_steps[idx] = 0
             u = np.array([self.rngs[i].random(2) for i in idx.tolist()])
             self.targets[idx] = task.place_target(root_xy[idx], np.arctan2(sin_h[idx], cos_h[idx]), u[:, 0], u[:, 1],
                                                   cfg.target_distance, cfg.target_angle)

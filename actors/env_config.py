@@ -9,7 +9,10 @@ from typing import Any, Mapping
 
 from protocol.records_io import from_plain_dict, to_plain_dict
 
+from .task import TASK_FORMS
+
 _FLOAT_FIELDS = ("episode_seconds", "default_pose_share", "fall_height", "target_reached_radius",
+                 "target_timeout_seconds",
                  "action_scale", "pd_kp_scale", "pd_kd_scale", "reset_lift_margin")
 _INT_FIELDS = ("control_hz", "sim_hz", "amp_num_frames", "termination_grace_steps", "rsi_grid_hz")
 _RANGE_FIELDS = ("target_distance", "target_angle")
@@ -36,6 +39,8 @@ class EnvConfig:
     target_angle:            (min, max) direction (rad) of a new target relative to the heading, uniform.
     target_reached_radius:   a target closer than this (horizontal, m) counts as reached and is resampled.
     target_speed:            v* of the task reward; None = the episode's clip speed (motions.target_speed).
+    task_form:               the task reward: "amp" (the AMP paper's) or "location" (ASE's), actors/task.py.
+    target_timeout_seconds:  a target not reached within this time is replaced (not counted); 0 = never.
     action_scale:            PD target = mid + action_scale * half_range * clip(a, -1, 1) per joint.
     pd_kp_scale, pd_kd_scale: multipliers on the MJCF's per-joint stiffness (kp) and damping (kv).
     amp_num_frames:          frames stacked in the AMP observation (spaced one control step apart).
@@ -60,6 +65,8 @@ class EnvConfig:
     target_angle: tuple[float, float] = (-math.pi, math.pi)
     target_reached_radius: float = 0.5
     target_speed: float | None = None
+    task_form: str = "amp"
+    target_timeout_seconds: float = 0.0
     action_scale: float = 1.0
     pd_kp_scale: float = 1.0
     pd_kd_scale: float = 1.0
@@ -149,6 +156,10 @@ class EnvConfig:
         if self.target_speed is not None and (not _is_real(self.target_speed) or not math.isfinite(self.target_speed)
                                               or self.target_speed < 0):
             _bad("target_speed", self.target_speed, "None or a finite number >= 0")
+        if self.task_form not in TASK_FORMS:
+            _bad("task_form", self.task_form, f"one of {TASK_FORMS}")
+        if self.target_timeout_seconds < 0:
+            _bad("target_timeout_seconds", self.target_timeout_seconds, ">= 0 (0 = never)")
         if self.action_scale <= 0:
             _bad("action_scale", self.action_scale, "> 0")
         for name in ("pd_kp_scale", "pd_kd_scale"):

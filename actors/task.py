@@ -1,10 +1,14 @@
-"""The target-location task (AMP paper, Peng et al. 2021): reach a point on the ground while staying up.
-Pure numpy functions (leading dimensions broadcast: one env or N), with plain-float twins for one env.
+"""The target-location task: reach a point on the ground while staying up. Pure numpy functions (leading
+dimensions broadcast: one env or N), with plain-float twins for one env. Two reward forms (``env.task_form``):
 
-Reward:  r_task = 0.7 exp(-0.5 d^2) + 0.3 exp(-max(0, v* - u.v)^2)
-  d: horizontal distance root -> target, u: unit vector root -> target, v: root horizontal velocity,
-  v*: target speed. When d is (numerically) zero, u is undefined and the velocity term is taken as 1
-  (the character is on the target; in practice targets are resampled well before, at d < 0.5 m).
+``amp`` (the AMP paper, Peng et al. 2021):  r = 0.7 exp(-0.5 d^2) + 0.3 exp(-max(0, v* - u.v)^2)
+``location`` (ASE's location task, Peng et al. 2022):
+    r = 0.5 exp(-0.5 d^2) + 0.4 exp(-4 max(0, v* - u.v)^2) [0 when u.v <= 0] + 0.1 max(0, u.f),
+    with the velocity and facing terms 1 within d^2 < 0.5 m^2 (on the target, standing still is right).
+
+d: horizontal distance root -> target, u: unit vector root -> target, v: root horizontal velocity,
+f: the root's heading direction, v*: target speed. When d is (numerically) zero, u is undefined and the
+velocity term is taken as 1 (the character is on the target).
 """
 from __future__ import annotations
 
@@ -47,6 +51,31 @@ def reward_and_distance(root_xy, root_vel_xy, target_xy, v_star) -> tuple[np.nda
         shortfall = np.maximum(v_star - towards / np.where(away, dist, 1.0), 0.0)
         vel_term = np.where(away, np.exp(-shortfall * shortfall), 1.0)
     return POSITION_WEIGHT * np.exp(-POSITION_SCALE * d2) + VELOCITY_WEIGHT * vel_term, dist
+
+
+#: The task reward forms (``env.task_form``), see the module docstring.
+TASK_FORMS = ("amp", "location")
+LOCATION_WEIGHTS = (0.5, 0.4, 0.1)  # position, velocity, facing
+LOCATION_VELOCITY_SCALE = 4.0
+LOCATION_NEAR_SQ = 0.5  # m^2: within it the velocity and facing terms are 1
+
+
+def location_reward_and_distance(root_xy, root_vel_xy, target_xy, v_star, cos_heading, sin_heading
+                                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(r_task, d) of the ``location`` form; the heading as its cosine and sine (...)."""
+    delta = np.subtract(target_xy, root_xy, dtype=float)
+    d2 = delta[..., 0] ** 2 + delta[..., 1] ** 2
+    dist = np.sqrt(d2)
+    inv = 1.0 / np.maximum(dist, _EPS)
+    speed_towards = (delta[..., 0] * root_vel_xy[..., 0] + delta[..., 1] * root_vel_xy[..., 1]) * inv
+    shortfall = np.maximum(v_star - speed_towards, 0.0)
+    vel_term = np.where(speed_towards > 0.0, np.exp(-LOCATION_VELOCITY_SCALE * shortfall * shortfall), 0.0)
+    facing = np.maximum((delta[..., 0] * cos_heading + delta[..., 1] * sin_heading) * inv, 0.0)
+    near = d2 < LOCATION_NEAR_SQ
+    vel_term = np.where(near, 1.0, vel_term)
+    facing = np.where(near, 1.0, facing)
+    w_pos, w_vel, w_face = LOCATION_WEIGHTS
+    return w_pos * np.exp(-POSITION_SCALE * d2) + w_vel * vel_term + w_face * facing, dist
 
 
 def place_target(root_xy, heading, u_distance, u_angle,

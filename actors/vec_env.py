@@ -189,7 +189,9 @@ class VecHumanoidEnv(gymnasium.vector.VectorEnv):
     # make up the whole state of the vector env (what a checkpoint must hold for an exact resume).
     # (qpos, qvel and controls are part of the MuJoCo state; kinematics and contacts are recomputed.)
     _BATCH_ARRAYS = ("history", "obs", "targets", "v_star", "prev_root_xy", "episode_steps", "episode_return",
-                     "targets_reached", "clip_ids", "clip_times", "from_default_pose")
+                     "targets_reached", "clip_ids", "clip_times", "from_default_pose", "target_steps")
+    #: Arrays a state saved before they existed lacks; they start at 0.
+    _NEWER_ARRAYS = ("target_steps",)
     _MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
     def get_state(self) -> dict[str, Any]:
@@ -207,7 +209,9 @@ class VecHumanoidEnv(gymnasium.vector.VectorEnv):
         expected = (self.num_envs, mujoco.mj_stateSize(m, self._MJ_STATE))
         if physics.shape != expected:
             raise ValueError(f"env state has physics of shape {physics.shape}, this env needs {expected}")
-        arrays = state["arrays"]
+        arrays = dict(state["arrays"])
+        for k in self._NEWER_ARRAYS:
+            arrays.setdefault(k, np.zeros_like(getattr(b, k)))
         for k in self._BATCH_ARRAYS:
             if np.shape(arrays[k]) != getattr(b, k).shape:
                 raise ValueError(f"env state {k!r} has shape {np.shape(arrays[k])}, expected {getattr(b, k).shape}")

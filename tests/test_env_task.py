@@ -131,3 +131,75 @@ def test_reset_target_distance(env):
         dist = float(np.hypot(*(info["target_xy"] - env.data.qpos[0:2])))
         assert 2.0 - 1e-9 <= dist <= 3.0 + 1e-9
         assert float(np.hypot(*obs[-2:])) == pytest.approx(dist, rel=1e-5)
+
+
+def _loc(d, towards, v_star, facing_cos):
+    """Hand formula of the location form: 0.5 exp(-0.5 d^2) + 0.4 exp(-4 max(0, v* - u.v)^2) [0 if u.v <= 0]
+    + 0.1 max(0, u.f); velocity and facing terms 1 within d^2 < 0.5."""
+    if d * d < 0.5:
+        return 0.5 * math.exp(-0.5 * d * d) + 0.4 + 0.1
+    vel = math.exp(-4.0 * max(0.0, v_star - towards) ** 2) if towards > 0 else 0.0
+    return 0.5 * math.exp(-0.5 * d * d) + 0.4 * vel + 0.1 * max(0.0, facing_cos)
+
+
+@pytest.mark.parametrize("root, vel, target, heading, towards, facing", [
+    ((0.0, 0.0), (0.9, 0.0), (3.0, 0.0), 0.0, 0.9, 1.0),           # at speed, facing it
+    ((0.0, 0.0), (0.5, 0.0), (3.0, 0.0), math.pi / 2, 0.5, 0.0),    # slower, facing sideways
+    ((1.0, 1.0), (0.0, -1.0), (1.0, 4.0), math.pi, -1.0, 0.0),      # walking away: no velocity term
+    ((0.0, 0.0), (0.0, 0.0), (0.0, 2.0), math.pi / 4, 0.0, math.sqrt(0.5)),  # standing: no velocity term
+    ((0.0, 0.0), (0.0, 0.0), (0.3, 0.4), math.pi, 0.0, -0.6),       # on the target: terms 1
+])
+def test_location_form_is_the_hand_formula(root, vel, target, heading, towards, facing):
+    d = math.dist(root, target)
+    r, dist = task.location_reward_and_distance(np.array(root), np.array(vel), np.array(target), 1.0,
+                                                math.cos(heading), math.sin(heading))
+    assert dist == pytest.approx(d) and r == pytest.approx(_loc(d, towards, 1.0, facing), abs=1e-12)
+
+
+def test_location_form_ranks_heading_for_the_target_above_circling():
+    root, target = np.zeros(2), np.array([3.0, 0.0])
+    towards = task.location_reward_and_distance(root, np.array([0.9, 0.0]), target, 0.9, 1.0, 0.0)[0]
+    side = task.location_reward_and_distance(root, np.array([0.0, 0.9]), target, 0.9, 0.0, 1.0)[0]
+    amp_towards = task.task_reward(root, np.array([0.9, 0.0]), target, 0.9)
+    amp_side = task.task_reward(root, np.array([0.0, 0.9]), target, 0.9)
+    assert towards - side > 0.45 and amp_towards - amp_side < 0.2  # what the location form adds
+
+
+def test_env_uses_the_location_form_and_times_targets_out():
+    env = HumanoidEnv(EnvConfig(task_form="location", target_timeout_seconds=0.2, target_distance=(20.0, 30.0)))
+    obs, info = env.reset(seed=5, options={"default_pose": True})
+    v_star = env.library.target_speed(0)
+    prev = env.data.qpos[0:2].copy()
+    targets = [info["target_xy"].copy()]
+    for step in range(1, 14):
+        target = env.target_xy
+        obs, r, term, trunc, info = env.step(env.action_for_targets(np.zeros(env.action_size)))
+        xy = env.data.qpos[0:2]
+        rot = env.data.xmat[1].reshape(3, 3)
+        norm = math.hypot(rot[0, 0], rot[1, 0])
+        expect, _ = task.location_reward_and_distance(xy, (xy - prev) * 30.0, target, v_star,
+                                                      rot[0, 0] / norm, rot[1, 0] / norm)
+        assert r == pytest.approx(float(expect), abs=1e-9)
+        prev = xy.copy()
+        targets.append(info["target_xy"].copy())
+        # 0.2 s = 6 control steps: the target moves after steps 6 and 12, uncounted
+        moved = not np.array_equal(targets[-1], targets[-2])
+        assert moved == (step % 6 == 0), step
+        assert info["targets_reached"] == 0
+    with pytest.raises(ValueError, match="task_form"):
+        EnvConfig(task_form="steer")
+    with pytest.raises(ValueError, match="target_timeout_seconds"):
+        EnvConfig(target_timeout_seconds=-1.0)
+
+
+def test_direction_probe_tells_a_policy_that_walks_straight_from_one_that_steers(tmp_path):
+    """The shipped walk policy walks like its straight clip: targets ahead get reached, targets behind not."""
+    from pathlib import Path
+
+    from learner.app.evaluate import PROBE_SECTORS, direction_probe, load_run
+
+    run = load_run(Path(__file__).resolve().parents[1] / "pretrained" / "walk")
+    probe = direction_probe(run, episodes=2, seed=0)
+    assert set(probe) == set(PROBE_SECTORS) == {"ahead", "side", "behind"}
+    assert all(p["episodes"] == 2 and p["fall_rate"] == 0.0 for p in probe.values())
+    assert probe["ahead"]["targets_per_episode"] >= 1.5 and probe["behind"]["targets_per_episode"] == 0.0

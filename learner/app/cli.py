@@ -203,7 +203,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     try:
         out = Path(args.out) if args.out else Path(args.run) / "eval.json"
         check_eval_args(args.episodes, args.seed, out)
-        result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed, out=out)
+        if args.directions < 0:
+            raise ConfigError(f"--directions {args.directions}: expected episodes per direction >= 0")
+        result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed, out=out,
+                              probe_episodes=args.directions)
     except (CheckpointError, ConfigError) as exc:
         print(f"phased-amp eval: {exc}", file=sys.stderr)
         return 2
@@ -480,6 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes, half from reference states, half from the default pose (default 20)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="where to write the figures (default RUN/eval.json)")
+    p.add_argument("--directions", type=int, default=0, metavar="N",
+                   help="also probe steering: N episodes each with every target ahead, to the side and behind "
+                        "at 2-3 m (eval.json's direction_probe; default 0 = no probe)")
     p.set_defaults(func=_cmd_eval)
     return parser
 

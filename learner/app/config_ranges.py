@@ -54,6 +54,7 @@ RANGES: dict[str, Range] = {
     "env.target_angle": Range(-2 * math.pi, 2 * math.pi, "rad"),
     "env.target_reached_radius": Range(0.001, 100, "m"),
     "env.target_speed": Range(0, 20, "m/s"),
+    "env.target_timeout_seconds": Range(0, 3600, "seconds; 0 = never"),
     "env.action_scale": Range(0.01, 2, "of each joint's half range; above 1 the PD targets leave the joint range"),
     "env.pd_kp_scale": Range(0, 2, "of the MJCF's stiffness, and at most twice pd_kd_scale"),
     "env.pd_kd_scale": Range(0.5, 10, "of the MJCF's damping"),

@@ -2,6 +2,8 @@
 (``eval.json``)."""
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -136,7 +138,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
                     amp_norm: RunningNormalizer | None = None, style_form: str = "lsgan",
                     episodes: int = 10, seed: int = 0, deterministic: bool = True,
                     pose_metric: PoseErrorMetric | None = None, max_steps: int | None = None,
-                    starts: str = "alternate") -> dict[str, Any]:
+                    starts: str = "alternate", measure_pose: bool = True) -> dict[str, Any]:
     """Run ``episodes`` full episodes of ``actor_critic`` in ``env`` and return the metrics dict.
 
     ``env``: a HumanoidEnv (reset here with ``seed``) or an EnvConfig to build one from.
@@ -145,7 +147,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     built on the env's motion clips. ``max_steps``: optional cap on the control steps of one episode
     (below the env's time limit; an episode cut by it counts as not fallen). ``starts``: "alternate"
     (even episodes from a random reference-clip state, odd ones from the default standing pose) or "env"
-    (the env's own draw).
+    (the env's own draw). ``measure_pose`` False: the pose error figures are None (no search).
 
     Returns (episodes run one after another in one env, seeded once with ``seed``):
     ``disc_reward`` (mean per-step style reward of the discriminator, None without one); ``pose_error`` and
@@ -169,7 +171,9 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
                          f"fit the env (obs {env.observation_size}, action {env.action_size})")
     if discriminator is not None and discriminator.amp_obs_size != env.amp_obs_size:
         raise ValueError(f"discriminator input {discriminator.amp_obs_size} != env amp_obs_size {env.amp_obs_size}")
-    metric = pose_metric if pose_metric is not None else PoseErrorMetric(env.library.source_clips, env.model)
+    metric = None
+    if measure_pose:
+        metric = pose_metric if pose_metric is not None else PoseErrorMetric(env.library.source_clips, env.model)
     generator = None if deterministic else torch.Generator().manual_seed(int(seed))
     was_training = actor_critic.training
     actor_critic.eval()
@@ -204,7 +208,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
 
     qpos = np.stack(qpos_frames)
     finite = np.isfinite(qpos).all(axis=1)  # an exploded final state has no meaningful pose
-    pose = metric.batch(qpos[finite]) if finite.any() else None
+    pose = metric.batch(qpos[finite]) if metric is not None and finite.any() else None
     disc_reward = None
     if discriminator is not None:
         amp = np.nan_to_num(np.stack(amp_frames), nan=0.0, posinf=0.0, neginf=0.0)
@@ -255,11 +259,40 @@ def _half(lengths: list[int], fell: list[bool]) -> dict[str, Any]:
     return {"episodes": len(lengths), "fall_rate": float(np.mean(fell)), "episode_length_mean": float(np.mean(lengths))}
 
 
+#: The direction probe's sectors: target directions (degrees, relative to the heading, left positive) at
+#: PROBE_DISTANCE; every new target of a probe episode is drawn in its episode's sector again.
+PROBE_SECTORS = {"ahead": ((-15.0, 15.0),), "side": ((75.0, 105.0), (-105.0, -75.0)),
+                 "behind": ((165.0, 195.0),)}
+PROBE_DISTANCE = (2.0, 3.0)
+
+
+def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Targets per episode when every target lies ahead, to the side (left and right, half the episodes
+    each) or behind at 2-3 m: whether the policy steers or only walks where its clips walk. Deterministic
+    policy, ``episodes`` per direction, the run's own env otherwise; no pose error."""
+    out = {}
+    for direction, sectors in PROBE_SECTORS.items():
+        counts = [episodes // len(sectors) + (i < episodes % len(sectors)) for i in range(len(sectors))]
+        reached, falls = [], []
+        for (low, high), n in zip(sectors, counts):
+            if n == 0:
+                continue
+            env = HumanoidEnv(dataclasses.replace(run.config.env, target_distance=PROBE_DISTANCE,
+                                                  target_angle=(math.radians(low), math.radians(high))))
+            r = evaluate_policy(run.actor_critic, env, obs_norm=run.obs_norm, episodes=n, seed=seed,
+                                measure_pose=False)
+            reached.append(r["targets_per_episode"] * n)
+            falls.append(r["fall_rate"] * n)
+        out[direction] = {"targets_per_episode": sum(reached) / episodes, "fall_rate": sum(falls) / episodes,
+                          "episodes": episodes}
+    return out
+
+
 def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic: bool = True,
-                 out: Path | None = None) -> dict[str, Any]:
+                 out: Path | None = None, probe_episodes: int = 0) -> dict[str, Any]:
     """Evaluate the latest checkpoint of ``run_dir`` (see :func:`evaluate_policy`); writes ``out`` (default
     ``RUN/eval.json``) atomically and returns the same dict (with ``step``, ``env_steps``, ``checkpoint``,
-    ``motions``).
+    ``motions``, and with ``probe_episodes`` > 0 the :func:`direction_probe` under ``direction_probe``).
 
     Raises CheckpointError naming the file for a missing / invalid config.json or checkpoint.
     """
@@ -269,6 +302,8 @@ def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic
                              seed=seed, deterministic=deterministic)
     result.update({"step": run.step, "env_steps": run.env_steps, "checkpoint": run.checkpoint.name,
                    "motions": list(run.config.env.motions)})
+    if probe_episodes > 0:
+        result["direction_probe"] = direction_probe(run, probe_episodes, seed)
     write_json_atomic(run.run_dir / EVAL_FILE if out is None else Path(out), result)
     return result
 
