@@ -94,6 +94,36 @@ def test_a_killed_actor_is_recreated_and_every_transition_counted_once(ray_local
           f"resampled, 0 lost")
 
 
+def test_with_overlap_an_actor_killed_sampling_the_next_batch_is_recreated_and_nothing_is_counted_twice(
+        ray_local, tmp_path):
+    """Overlapped sampling (the default preset's): the kill lands while step 3's update runs and the actors
+    sample step 4's batch; the recreated actor samples that batch again with the policy it was asked for."""
+    iterations, per_batch = 8, SMALL["envs_per_actor"] * SMALL["horizon"]
+    cfg = preset_config("default", iterations=iterations, actors=2, checkpoint_every=100, seed=4,
+                        out=str(tmp_path / "run"), **{**SMALL, "overlap": True})
+    trainer = Trainer(cfg, tmp_path / "run", quiet=True)
+    try:
+        first_pids = trainer.actor_pids()
+        killed = _kill_at(trainer, step=3, actor=0)
+        updates = _record_updates(trainer)
+        summary = trainer.train()
+        stats = ray.get(trainer.balancer.handle.stats.remote())
+        new_pids = trainer.actor_pids()
+    finally:
+        trainer.close()
+    assert killed and killed["pid"] == first_pids[0] and new_pids[0] != first_pids[0]
+    assert summary["steps"] == iterations and summary["gave_up"] is None and summary["actor_restarts"] == 1
+    records = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    assert [r["step"] for r in records] == list(range(iterations))
+    assert [r["actor_restarts"] for r in records] == [0] * 4 + [1] * (iterations - 4)  # found at step 4
+    assert all(r["policy_lag"] == 1 for r in records[1:])  # still overlapped after the restart
+    assert summary["env_steps"] == iterations * 2 * per_batch
+    for actor in ("actor-0", "actor-1"):
+        assert [seq for u in updates for a, seq, _ in u if a == actor] == list(range(1, iterations + 1))
+    assert stats["reports_accepted"] == 2 * iterations and stats["reports_missing"] == 0
+    assert stats["transitions_reported"] == summary["env_steps"]
+
+
 def test_a_report_whose_batch_never_reached_the_learner_is_not_counted_twice(ray_local, tmp_path):
     """The actor reported a batch to the balancer and died before the learner got it: its replacement
     numbers its reports from the last batch the learner received, so the resampled batch's report is a
