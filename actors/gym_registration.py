@@ -1,8 +1,9 @@
 """Registers the humanoid env with Gymnasium as ``phased_amp/HumanoidAMP-v0`` on import (no Ray, no MuJoCo
 until an env is made): ``gymnasium.make(ENV_ID, motion="jog")``, ``gymnasium.make_vec(ENV_ID, num_envs=16)``.
 
-Keywords of both: ``motion`` (a clip name or path, or a list of them; default "walk"), ``render_mode``
-(None or "rgb_array"), ``width`` / ``height`` of rendered frames, and any other :class:`EnvConfig` field
+Keywords of both: ``motion`` (what ``--motion`` takes: a clip or dataset name, a clip file or a dataset
+.toml, or a list of them; default "walk"), ``render_mode`` (None or "rgb_array"), ``width`` / ``height``
+of rendered frames, and any other :class:`EnvConfig` field
 (e.g. ``episode_seconds=5``); ``make_vec`` also takes ``seed``. ``make_vec`` builds one batched
 :class:`~actors.vec_env.VecHumanoidEnv` (its vector entry point), not N single envs in a SyncVectorEnv.
 """
