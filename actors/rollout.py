@@ -17,7 +17,7 @@ from protocol.messages import encode_report, make_codec, unpack_normalizer
 from protocol.records import RewardReport
 
 from .env_config import EnvConfig
-from .process_memory import process_memory
+from .process_memory import process_memory, release_free_heap
 from .vec_env import VecHumanoidEnv
 
 
@@ -30,6 +30,10 @@ class Sample(NamedTuple):
     report: bytes
     ack: Any
 
+
+#: Every this many batches, the C heap's free pages go back to the system before the batch is sampled (see
+#: :meth:`RolloutWorker.sample`).
+HEAP_TRIM_EVERY = 10
 
 #: The batch's ``episodes`` figures and the VecHumanoidEnv totals they are differences of.
 _EPISODE_TOTALS = {"episodes": "episodes", "length_sum": "episode_steps", "falls": "falls",
@@ -153,7 +157,14 @@ class RolloutWorker:
     # ------------------------------------------------------------------ sampling
     def sample(self, broadcast: bytes) -> Sample:
         """Roll out ``horizon`` steps of every env with ``broadcast``; report the batch's mean |r_task|
-        and mean |r_style| to the balancer (if any) and return the :class:`Sample`."""
+        and mean |r_style| to the balancer (if any) and return the :class:`Sample`.
+
+        Before every ``HEAP_TRIM_EVERY``-th batch the free pages of the C heap are handed back: the batch's
+        arrays, its encoding and Ray's copy of the reply are megabytes each at the default size, allocated
+        and freed every batch, and the freed space left between chunks still in use would otherwise stay
+        resident, growing the actor's RSS over a run with nothing more in use."""
+        if self.seq % HEAP_TRIM_EVERY == 0:
+            release_free_heap()
         start = time.perf_counter()
         physics_before = self.env.batch.physics_seconds
         policy_version, weights_version = self.load_broadcast(broadcast)

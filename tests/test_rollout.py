@@ -8,6 +8,7 @@ from actors.env_config import EnvConfig
 from protocol.messages import decode_report, encode_broadcast, make_codec
 from nets.networks import ActorCritic, Discriminator, state_to_arrays
 from nets.normalizer import RunningNormalizer
+from actors.process_memory import process_memory, release_free_heap
 from actors.rollout import RolloutActor, RolloutWorker
 from balancer import BalancerConfig
 from balancer.service import start_balancer
@@ -183,3 +184,26 @@ def test_the_style_form_travels_with_the_discriminator():
     assert w.versions == (1, 1) and w.style_form == "bce"
     for k, v in w.policy.state_dict().items():
         assert torch.equal(v, before[k]), k
+
+
+@pytest.mark.skipif(not release_free_heap(), reason="no malloc_trim in this C library")
+def test_sampling_hands_free_heap_pages_back():
+    """Freed C-heap space between chunks still in use stays resident unless handed back: the worker does so
+    every HEAP_TRIM_EVERY batches (what keeps a long run's actor RSS from creeping up)."""
+    from actors import rollout
+
+    worker = _worker()
+    broadcast = _broadcast(make_codec(), worker.sizes())
+    for _ in range(rollout.HEAP_TRIM_EVERY):
+        worker.sample(broadcast)  # seq now HEAP_TRIM_EVERY: the next batch starts with a trim
+    # 64 MB of heap chunks (each below malloc's mmap threshold), every one pinned by a small chunk above it,
+    # then freed: the heap cannot shrink from its top, so the 64 MB stay resident.
+    blocks, pins = [], []
+    for _ in range(640):
+        blocks.append(bytearray(100_000))
+        pins.append(bytearray(2_000))
+    del blocks
+    before = process_memory()["rss_mb"]
+    worker.sample(broadcast)
+    assert before - process_memory()["rss_mb"] > 40
+    del pins
