@@ -159,3 +159,12 @@ def test_intervals():
     assert m == 3.0 and math.isnan(ci) and n == 1
     diff, half = welch_difference([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
     assert diff == 0.0 and half == pytest.approx(2.776 * math.sqrt(2 / 3), rel=1e-3)  # df = 4
+
+
+def test_the_recorded_command_names_paths_inside_the_checkout_relative_to_it(monkeypatch, tmp_path):
+    from learner.app.cli import _relative_to_cwd
+
+    monkeypatch.chdir(tmp_path)
+    assert _relative_to_cwd(str(tmp_path / "experiments" / "results" / "x")) == "experiments/results/x"
+    assert _relative_to_cwd(f"--out={tmp_path / 'runs'}") == "--out=runs"
+    assert _relative_to_cwd("/elsewhere/grid.toml") == "/elsewhere/grid.toml" and _relative_to_cwd("cpu") == "cpu"

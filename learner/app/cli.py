@@ -321,6 +321,21 @@ def _diagnose_memory(args: argparse.Namespace) -> int:
     return 0
 
 
+def _relative_to_cwd(arg: str) -> str:
+    """An absolute path inside the working directory as a relative one (so a recorded command works in
+    any checkout), also as the value of ``--option=PATH``; anything else as given."""
+    if arg.startswith("--") and "=" in arg:
+        option, value = arg.split("=", 1)
+        return f"{option}={_relative_to_cwd(value)}"
+    path = Path(arg)
+    if path.is_absolute():
+        try:
+            return str(path.relative_to(Path.cwd())) or "."
+        except ValueError:
+            pass
+    return arg
+
+
 def _cmd_experiment(args: argparse.Namespace) -> int:
     from learner.app.checkpoint import CheckpointError
     from learner.app.config import ConfigError
@@ -328,7 +343,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
     stem = Path(args.config).stem
     out = Path(args.out or f"runs/experiment-{stem}-{args.budget}")
-    command = "phased-amp " + " ".join(shlex.quote(a) for a in args.argv)
+    command = "phased-amp " + " ".join(shlex.quote(_relative_to_cwd(a)) for a in args.argv)
     for name, value in (("--parallel", args.parallel), ("--max-runs", args.max_runs)):
         if value is not None and value < 1:
             print(f"phased-amp experiment: {name} {value}: expected an integer >= 1", file=sys.stderr)
