@@ -478,9 +478,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("experiment", help="train a grid of runs (configurations x motions x seeds) as Ray tasks, "
                                           "judge them and write results.md / results.csv / figures")
     p.add_argument("config", help="the grid's TOML file, e.g. experiments/paper.toml")
-    p.add_argument("--budget", choices=("smoke", "cpu", "paper"), default="smoke",
-                   help="smoke: the whole grid in minutes (checks the pipeline); cpu: the runs this 2-core "
-                        "machine can afford; paper: 10,000 steps per run, for a cluster (default smoke)")
+    p.add_argument("--budget", default="smoke",
+                   help="a [budgets.NAME] of the grid file; the shipped grids have smoke (the whole grid in "
+                        "minutes: checks the pipeline), cpu (the runs this 2-core machine can afford) and paper "
+                        "(10,000 steps per run, for a cluster) (default smoke)")
     p.add_argument("--out", default=None, help="experiment folder (default runs/experiment-<file>-<budget>); "
                                                "on a cluster, a folder every node can write")
     p.add_argument("--parallel", type=int, default=None,

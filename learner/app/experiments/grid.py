@@ -3,6 +3,7 @@ runs (each a validated TrainConfig) the runner trains."""
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,12 +11,14 @@ from typing import Any, Mapping
 
 from learner.app.config import PRESETS, ConfigError, TrainConfig, preset_config
 
+#: The budgets the shipped grids define; a grid file may define others (``[budgets.NAME]``).
 BUDGETS = ("smoke", "cpu", "paper")
-_GRID_KEYS = {"name", "description", "preset", "motions", "seeds", "eval_episodes", "configurations", "budgets",
-              "judge"}
+_BUDGET_NAME = re.compile(r"[A-Za-z0-9_-]+")
+_GRID_KEYS = {"name", "description", "preset", "motions", "seeds", "eval_episodes", "probe_episodes",
+              "configurations", "budgets", "judge"}
 _CONFIGURATION_KEYS = {"description", "settings", "same_as", "paper_disc_reward"}
-_BUDGET_KEYS = {"iterations", "motions", "seeds", "configurations", "settings", "eval_episodes", "judge",
-                "description"}
+_BUDGET_KEYS = {"iterations", "motions", "seeds", "configurations", "settings", "eval_episodes",
+                "probe_episodes", "judge", "description"}
 JUDGE_DEFAULTS = {"envs": 16, "steps": 200, "updates": 2000, "minibatch": 4096, "lr": 1e-4, "gp_weight": 10.0,
                   "hidden": [256, 256]}
 
@@ -55,6 +58,8 @@ class Grid:
     judge: dict[str, Any]
     runs: tuple[RunSpec, ...]
     source: dict[str, Any]
+    #: Episodes per direction of each run's steering probe (learner.app.evaluate.direction_probe); 0 = none.
+    probe_episodes: int = 0
 
     def configuration(self, name: str) -> Configuration:
         return next(c for c in self.configurations if c.name == name)
@@ -125,10 +130,11 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
     path = Path(path)
     data = read_grid_file(path) if data is None else data
     _check_keys(path, "the file", data, _GRID_KEYS)
-    if budget not in BUDGETS:
-        raise ConfigError(f"--budget {budget!r}: expected one of {', '.join(BUDGETS)}")
-    budgets = _check_keys(path, "[budgets]", data.get("budgets", {}), set(BUDGETS))
+    budgets = data.get("budgets", {})
+    _check_keys(path, "[budgets]", budgets, set(budgets))
     for name, table in budgets.items():
+        if not _BUDGET_NAME.fullmatch(name):
+            raise _fail(path, f"[budgets.{name}]: a budget name is letters, digits, '-' and '_'")
         _check_keys(path, f"[budgets.{name}]", table, _BUDGET_KEYS)
     if budget not in budgets:
         raise _fail(path, f"has no [budgets.{budget}] table (it has: {', '.join(budgets) or 'none'})")
@@ -174,6 +180,9 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
     episodes = b.get("eval_episodes", data.get("eval_episodes", 20))
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise _fail(path, f"eval_episodes = {episodes!r}: expected an integer >= 1")
+    probe = b.get("probe_episodes", data.get("probe_episodes", 0))
+    if not isinstance(probe, int) or isinstance(probe, bool) or probe < 0:
+        raise _fail(path, f"probe_episodes = {probe!r}: expected an integer >= 0 (0 = no direction probe)")
     judge = {**JUDGE_DEFAULTS, **_check_keys(path, "[judge]", data.get("judge", {}), set(JUDGE_DEFAULTS)),
              **_check_keys(path, f"[budgets.{budget}] judge", b.get("judge", {}), set(JUDGE_DEFAULTS))}
     budget_settings = _settings(path, f"[budgets.{budget}] settings", b.get("settings", {}))
@@ -195,4 +204,5 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
                 runs.append(RunSpec(name, c.name, motion, seed, config))
     return Grid(name=str(data.get("name", path.stem)), description=str(data.get("description", "")),
                 budget=budget, iterations=iterations, configurations=tuple(selected), motions=motions,
-                seeds=seeds, eval_episodes=episodes, judge=judge, runs=tuple(runs), source=data)
+                seeds=seeds, eval_episodes=episodes, judge=judge, runs=tuple(runs), source=data,
+                probe_episodes=probe)

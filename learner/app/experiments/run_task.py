@@ -75,7 +75,8 @@ def read_curves(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def train_and_evaluate(config_dict: dict, run_dir: str, identity: dict, eval_episodes: int) -> dict[str, Any]:
+def train_and_evaluate(config_dict: dict, run_dir: str, identity: dict, eval_episodes: int,
+                       probe_episodes: int = 0) -> dict[str, Any]:
     """Train the run in ``run_dir`` to its last step (resuming its checkpoints if it has some), evaluate
     its policy, export it, and write ``result.json`` last; returns the result. RunFailed if the run
     stopped early (its checkpoints stay, so the next attempt resumes it); RunFolderBusy if another process
@@ -98,7 +99,7 @@ def train_and_evaluate(config_dict: dict, run_dir: str, identity: dict, eval_epi
         records = read_metrics_records(folder / "metrics.jsonl")
         plot_curves(folder / "metrics.jsonl", folder / "curves.png", total_steps=config.run.iterations,
                     warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
-        evaluation = evaluate_run(folder, episodes=eval_episodes, seed=0)
+        evaluation = evaluate_run(folder, episodes=eval_episodes, seed=0, probe_episodes=probe_episodes)
         export_policy(folder, folder / POLICY_DIR)
         write_atomic(folder / CURVES_FILE, curves_csv(records))
         result = {**identity, "resumed": resume, "training": training_summary(records, config.run.iterations),

@@ -237,7 +237,7 @@ def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int,
                             "seed": spec.seed}
                 ref = train_and_evaluate_task.remote(spec_config(out, spec).to_dict(),
                                                      str(run_dir_of(out, spec).resolve()), identity,
-                                                     grid.eval_episodes)
+                                                     grid.eval_episodes, grid.probe_episodes)
                 running[ref] = (spec, time.time(), _last_step(run_dir_of(out, spec)) / grid.iterations)
             if changed or time.time() - last_line >= progress_every:
                 last_line, changed = time.time(), False
