@@ -18,6 +18,8 @@ venv: $(STAMP)
 PRETRAINED ?= pretrained/walk
 RUN_DIR ?= runs/walk-short
 RUN_ARGS ?= --motion walk --schedule phased --iterations 300 --update-interval 10 --seed 0
+# The slowest tests, listed after every suite run (the suite aims at about 15 minutes).
+PYTEST_ARGS ?= --durations=15
 run: $(STAMP) gl
 	@mkdir -p runs
 	@echo "== the shipped walk policy ($(PRETRAINED)): 20 evaluation episodes and a video =="
