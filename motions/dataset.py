@@ -138,13 +138,13 @@ def load_dataset(ref: str | Path, model: mujoco.MjModel | None = None) -> Loaded
     raises MotionError naming the dataset and the clip file."""
     spec = resolve_motion(ref)
     model = load_model() if model is None else model
+    from_file = spec.source is not None and spec.source.suffix == ".toml"
     clips = []
     for entry in spec.entries:
-        try:
-            clips.append(load_clip(entry.path, model))
+        try:  # a shipped clip (no source) by its name, so that it keeps that name
+            clips.append(load_clip(entry.path if spec.source is not None else spec.name, model))
         except MotionError as exc:
-            raise MotionError(f"{spec.source}: {exc}" if spec.source is not None and spec.source.suffix == ".toml"
-                              else str(exc)) from None
+            raise MotionError(f"{spec.source}: {exc}" if from_file else str(exc)) from None
     return LoadedDataset(spec, tuple(clips), tuple(e.weight for e in spec.entries),
                          tuple(e.mirror for e in spec.entries))
 
