@@ -81,3 +81,53 @@ def test_the_sky_and_the_headlight_are_visual_only():
     assert contacts > 0  # the floor was touched
     np.testing.assert_array_equal(datas[0].qpos, datas[1].qpos)
     np.testing.assert_array_equal(datas[0].qvel, datas[1].qvel)
+
+
+_TWO_TARGETS_SCRIPT = r"""
+import json, sys
+import numpy as np
+from motions.gl import choose_gl_backend
+choose_gl_backend()
+import mujoco
+from learner.app.evaluate import load_run
+from learner.app.policy_playback import PolicyPlayback, REACHED_RGBA, TARGET_RGBA, TRAIL_RGBA
+
+run = load_run(__import__("pathlib").Path(sys.argv[1]))
+playback = PolicyPlayback(run)
+playback.reset(seed=0, options={"default_pose": False})
+first = playback.move_target(0.0, 0.0)  # on the root: reached at the next step, and a new target drawn
+frames, found = [], []
+camera = mujoco.MjvCamera()
+camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+camera.distance, camera.elevation, camera.azimuth = 10.0, -89.0, 90.0
+with mujoco.Renderer(run.env.model, 240, 320) as renderer:
+    for _ in range(12):
+        playback.step()
+        camera.lookat[:] = (*(first + playback.info["target_xy"]) / 2, 0.0)  # both targets in view
+        renderer.update_scene(run.env.data, camera=camera)
+        playback.draw(renderer.scene, run.env.data.qpos, reference=False)
+        colours = [tuple(np.round(renderer.scene.geoms[i].rgba, 2)) for i in range(renderer.scene.ngeom)]
+        found.append({name: colours.count(tuple(np.round(np.array(rgba, dtype=np.float32), 2)))
+                      for name, rgba in (("reached", REACHED_RGBA), ("current", TARGET_RGBA), ("trail", TRAIL_RGBA))})
+        frames.append(renderer.render().astype(int))
+image = frames[-1]
+red = ((image[..., 0] > 150) & (image[..., 1] < 90) & (image[..., 2] < 90)).sum()
+green = ((image[..., 1] > 130) & (image[..., 0] < 110) & (image[..., 2] < 120)).sum()
+print(json.dumps({"past": playback.past_targets, "first": list(first), "current": list(playback.info["target_xy"]),
+                  "found": found, "red_pixels": int(red), "green_pixels": int(green)}))
+"""
+
+
+def test_a_render_shows_the_reached_target_beside_the_current_one_and_the_trail(tmp_path):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.run([sys.executable, "-c", _TWO_TARGETS_SCRIPT, str(PRETRAINED)], capture_output=True,
+                          text=True, timeout=300, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = __import__("json").loads(proc.stdout.strip().splitlines()[-1])
+    (x, y, reached), = out["past"]  # the first target, reached once; the new one is not
+    assert reached and np.allclose([x, y], out["first"], atol=1e-6)
+    assert not np.allclose(out["current"], out["first"])
+    assert all(f["reached"] == 1 and f["current"] == 1 for f in out["found"]), out["found"]
+    assert out["found"][-1]["trail"] >= 1 and out["found"][0]["trail"] == 1
+    assert out["red_pixels"] > 0 and out["green_pixels"] > 0, out

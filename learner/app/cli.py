@@ -206,12 +206,18 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if args.directions < 0:
             raise ConfigError(f"--directions {args.directions}: expected episodes per direction >= 0")
         result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed, out=out,
-                              probe_episodes=args.directions)
+                              probe_episodes=args.directions, paths=not args.no_paths)
     except (CheckpointError, ConfigError) as exc:
         print(f"phased-amp eval: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(result, indent=2, sort_keys=True))
     print(f"wrote {out}")
+    if not args.no_paths:
+        from learner.app.paths_figure import path_files
+
+        files = path_files(out)
+        probe = f", the probe's in {files['probe_figure']}" if args.directions > 0 else ""
+        print(f"drew the episodes' paths from above in {files['figure']}{probe} (data: {files['data']})")
     return 0
 
 
@@ -230,6 +236,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
         print(f"phased-amp render: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {result['out']}: {result['frames']} frames, {result['seconds']:.1f} s simulated"
+          f", {result['targets_reached']} targets reached"
           f"{', the character fell' if result['fell'] else ''} ({result['checkpoint']}, MUJOCO_GL={result['backend']})")
     return 0
 
@@ -394,7 +401,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="render a run's policy beside its reference clip to an MP4 or GIF")
     p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
     p.add_argument("--out", required=True, help="video file, .mp4 or .gif")
-    p.add_argument("--seconds", type=float, default=8.0, help="simulated seconds (default 8; less if it falls)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="simulated seconds (default: the run's episode length; less if it falls)")
     p.add_argument("--seed", type=int, default=0, help="seed of the episode's start and targets")
     p.add_argument("--from-default-pose", action="store_true", help="start from the default pose, not a clip frame")
     p.add_argument("--width", type=int, default=480)
@@ -502,6 +510,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--directions", type=int, default=0, metavar="N",
                    help="also probe steering: N episodes each with every target ahead, to the side and behind "
                         "at 2-3 m (eval.json's direction_probe; default 0 = no probe)")
+    p.add_argument("--no-paths", action="store_true",
+                   help="skip the top-down figure of the episodes' paths and targets (RUN/eval_paths.png, "
+                        "with --directions also RUN/eval_probe_paths.png) and its data (RUN/eval_paths.json.gz)")
     p.set_defaults(func=_cmd_eval)
     return parser
 

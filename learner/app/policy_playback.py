@@ -1,5 +1,6 @@
 """A run's policy acting in its env one control step at a time (deterministic actions), with the reference
-clip's pose and the target marker drawn beside it in a MuJoCo scene: what `render` films and `play` shows."""
+clip's pose, the target markers (the current one, those reached and those replaced) and the root's trail
+drawn beside it in a MuJoCo scene: what `render` films and `play` shows."""
 from __future__ import annotations
 
 import math
@@ -15,6 +16,11 @@ from motions.rotations import heading_angle, quat_mul, yaw_quat
 REFERENCE_OFFSET = 1.2
 REFERENCE_RGBA = (0.95, 0.65, 0.25, 0.55)
 TARGET_RGBA = (0.9, 0.15, 0.15, 0.9)
+REACHED_RGBA = (0.15, 0.75, 0.25, 0.8)
+REPLACED_RGBA = (0.55, 0.55, 0.55, 0.6)
+TRAIL_RGBA = (0.2, 0.35, 0.9, 0.8)
+#: Control steps between the points of the root's trail on the ground.
+TRAIL_EVERY = 5
 
 
 class PolicyPlayback:
@@ -22,7 +28,8 @@ class PolicyPlayback:
     step, :meth:`draw` adds the reference pose and the target to a scene of the env's current state.
 
     ``obs`` / ``info`` are the env's latest; ``steps`` counts the episode's control steps; ``terminated``
-    (fell) and ``truncated`` (time limit) are those of the latest step."""
+    (fell) and ``truncated`` (time limit) are those of the latest step; ``past_targets`` holds this episode's
+earlier targets as (x, y, reached) and ``trail`` the root's ground positions every TRAIL_EVERY steps."""
 
     def __init__(self, run: RunArtifacts):
         self.run = run
@@ -39,13 +46,20 @@ class PolicyPlayback:
         self.clip_t0 = self.info["clip_time"]
         self.steps = 0
         self.terminated = self.truncated = False
+        self.past_targets: list[tuple[float, float, bool]] = []
+        self.trail = [self.env.data.qpos[0:2].copy()]
 
     def step(self) -> None:
         x = self.run.obs_norm.normalize(self.obs[None])
         with torch.no_grad():
             action, _, _ = self.run.actor_critic.act(torch.as_tensor(x, dtype=torch.float32), deterministic=True)
+        previous = self.info["target_xy"]
         self.obs, _, terminated, truncated, self.info = self.env.step(action[0].numpy())
         self.steps += 1
+        if self.info["target_reached"] or not np.array_equal(previous, self.info["target_xy"]):
+            self.past_targets.append((float(previous[0]), float(previous[1]), bool(self.info["target_reached"])))
+        if self.steps % TRAIL_EVERY == 0:
+            self.trail.append(self.env.data.qpos[0:2].copy())
         self.terminated, self.truncated = bool(terminated), bool(truncated)
 
     def move_target(self, angle: float, distance: float) -> np.ndarray:
@@ -60,11 +74,16 @@ class PolicyPlayback:
         return target
 
     def draw(self, scene: mujoco.MjvScene, qpos: np.ndarray, reference: bool = True) -> None:
-        """Add the reference clip's pose (when ``reference``) and the target marker to ``scene``, placed by the
-        policy's ``qpos``."""
+        """Add the reference clip's pose (when ``reference``), the root's trail, the earlier targets (green:
+        reached, grey: replaced unreached) and the current target to ``scene``, placed by the policy's ``qpos``."""
         if reference:
             heading, left = heading_and_left(qpos)
             self._add_reference(self.clip_t0 + self.steps / self.control_hz, qpos, heading, left, scene)
+        points = [*self.trail, qpos[0:2]]
+        for a, b in zip(points[:-1], points[1:]):
+            add_trail_segment(scene, a, b)
+        for x, y, reached in self.past_targets:
+            add_target(scene, (x, y), REACHED_RGBA if reached else REPLACED_RGBA, radius=0.1)
         add_target(scene, self.info["target_xy"])
 
     def _add_reference(self, t, policy_qpos, heading, left, scene) -> None:
@@ -89,9 +108,21 @@ def heading_and_left(qpos: np.ndarray) -> tuple[float, np.ndarray]:
     return heading, np.array([-np.sin(heading), np.cos(heading)])
 
 
-def add_target(scene: mujoco.MjvScene, target_xy) -> None:
+def add_target(scene: mujoco.MjvScene, target_xy, rgba=TARGET_RGBA, radius: float = 0.15) -> None:
     if scene.ngeom >= scene.maxgeom:
         return
-    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_CYLINDER, np.array([0.15, 0.0, 0.02]),
-                        np.array([target_xy[0], target_xy[1], 0.02]), np.eye(3).ravel(), np.array(TARGET_RGBA))
+    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_CYLINDER, np.array([radius, 0.0, 0.02]),
+                        np.array([target_xy[0], target_xy[1], 0.02]), np.eye(3).ravel(), np.array(rgba, dtype=float))
+    scene.ngeom += 1
+
+
+def add_trail_segment(scene: mujoco.MjvScene, a_xy, b_xy) -> None:
+    """A thin capsule on the ground from ``a_xy`` to ``b_xy`` (one piece of the root's trail)."""
+    if scene.ngeom >= scene.maxgeom or np.allclose(a_xy, b_xy):
+        return
+    geom = scene.geoms[scene.ngeom]
+    mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
+                        np.array(TRAIL_RGBA))
+    mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, 0.015, np.array([a_xy[0], a_xy[1], 0.01]),
+                         np.array([b_xy[0], b_xy[1], 0.01]))
     scene.ngeom += 1

@@ -1,5 +1,5 @@
 """Offscreen video of a run's policy beside its reference clip (MuJoCo's renderer on EGL or OSMesa, no
-display needed): a tracking camera, the target marker, an MP4 or a GIF."""
+display needed): a tracking camera, the target markers and the root's trail, an MP4 or a GIF."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -18,18 +18,23 @@ VIDEO_SUFFIXES = (".mp4", ".gif")
 CAMERA_AZIMUTH = 150.0
 
 
-def render_run(run_dir: Path, out: Path, *, seconds: float = 8.0, seed: int = 0, from_default_pose: bool = False,
+def render_run(run_dir: Path, out: Path, *, seconds: float | None = None, seed: int = 0, from_default_pose: bool = False,
                width: int = 480, height: int = 360, fps: int = 30, reference: bool = True) -> dict:
-    """Roll out the run's latest checkpoint (deterministic actions) for ``seconds`` (or until it falls)
-    and write every ``control_hz / fps``-th frame to ``out`` (.mp4 or .gif). The reference clip plays
-    beside the policy, turned to its heading, from the clip time the episode started at. Returns what
-    was rendered (frames, simulated seconds, fell, the backend)."""
+    """Roll out the run's latest checkpoint (deterministic actions) for ``seconds`` (None: the run's episode
+    length; less if it falls) and write every ``control_hz / fps``-th frame to ``out`` (.mp4 or .gif). The
+    reference clip plays beside the policy, turned to its heading, from the clip time the episode started
+    at; targets are drawn as in training, a new one where one is reached. Returns what was rendered
+    (frames, simulated seconds, fell, targets reached and replaced, the backend)."""
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise ValueError(f"{out}: the video must end in {' or '.join(VIDEO_SUFFIXES)}")
-    if not (seconds > 0 and np.isfinite(seconds)) or int(fps) < 1 or int(width) < 16 or int(height) < 16:
-        raise ValueError("seconds must be > 0, fps >= 1 and the frame at least 16 x 16 pixels")
+    if seconds is not None and not (seconds > 0 and np.isfinite(seconds)):
+        raise ValueError("seconds must be > 0")
+    if int(fps) < 1 or int(width) < 16 or int(height) < 16:
+        raise ValueError("fps must be >= 1 and the frame at least 16 x 16 pixels")
     run = load_run(Path(run_dir))
+    if seconds is None:
+        seconds = run.config.env.episode_seconds
     playback = PolicyPlayback(run)
     model = run.env.model
     control_hz = playback.control_hz
@@ -60,6 +65,8 @@ def render_run(run_dir: Path, out: Path, *, seconds: float = 8.0, seed: int = 0,
     _write_video(out, frames, fps=control_hz / every)
     return {"out": str(out), "frames": len(frames), "seconds": playback.steps / control_hz,
             "fell": playback.terminated,
+            "targets_reached": sum(reached for _, _, reached in playback.past_targets),
+            "targets_replaced": sum(not reached for _, _, reached in playback.past_targets),
             "backend": current_gl_backend(), "checkpoint": run.checkpoint.name, "from_default_pose": bool(from_default_pose)}
 
 
