@@ -37,7 +37,7 @@ run: $(STAMP) gl
 	$(BIN)/phased-amp eval --run $(RUN_DIR) > /dev/null
 	@$(BIN)/python -c "import json; r = json.load(open('$(RUN_DIR)/eval.json')); print('  short run: fall rate %.2f, episode length %.0f of 300 steps, pose error %.3f (it stays up longer than an untrained policy, about 21 steps, but does not walk yet)' % (r['fall_rate'], r['episode_length_mean'], r['pose_error']))"
 	$(BIN)/phased-amp render --run $(RUN_DIR) --out $(RUN_DIR)/walk.mp4 --seconds 4
-	@echo "videos: runs/pretrained-walk.mp4 $(RUN_DIR)/walk.mp4   curves: $(RUN_DIR)/curves.png   evaluation: $(RUN_DIR)/eval.json"
+	@echo "videos: runs/pretrained-walk.mp4 $(RUN_DIR)/walk.mp4   curves: $(RUN_DIR)/curves.png   evaluation: $(RUN_DIR)/eval.json, paths from above: $(RUN_DIR)/eval_paths.png"
 
 # Offscreen rendering needs an EGL or OSMesa library: install Debian's when neither is there.
 gl:

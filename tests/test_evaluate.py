@@ -15,6 +15,7 @@ from learner.amp import AMPDiscriminatorTrainer
 from learner.app.checkpoint import CheckpointError, save_checkpoint, to_torch_tree
 from learner.app.config import NetworkConfig, preset_config
 from learner.app.evaluate import evaluate_policy, evaluate_run, load_run, untrained_policy
+from learner.app.paths_figure import read_paths_data
 from motions.pose_error import PoseErrorMetric, quat_angle
 from learner.ppo import PPO
 from motions import load_clip, load_model
@@ -273,12 +274,55 @@ def test_evaluate_run_end_to_end(tmp_path):
     np.testing.assert_allclose(run.amp_norm.mean, amp_norm.mean)
     direct = evaluate_policy(ac, env, obs_norm=obs_norm, discriminator=disc, amp_norm=amp_norm,
                              style_form=config.amp.form, episodes=2, seed=1)
+    paths = direct.pop("episode_paths")
     for key, value in direct.items():
         assert result[key] == value, key
+    # The episodes' paths go beside eval.json, not into it: a gzipped sidecar and their figure.
+    assert "episode_paths" not in result and "episode_paths" not in written
+    sidecar = read_paths_data(tmp_path / "eval_paths.json.gz")
+    assert sidecar["episodes"] == json.loads(json.dumps(paths)) and sidecar["step"] == 4
+    assert sidecar["target_reached_radius"] == config.env.target_reached_radius
+    assert (tmp_path / "eval_paths.png").stat().st_size > 10_000
     # and the style reward really goes through the amp normaliser: without it the number changes
     assert evaluate_policy(ac, env, obs_norm=obs_norm, discriminator=disc, episodes=2, seed=1)["disc_reward"] \
         != pytest.approx(result["disc_reward"], abs=1e-9)
     assert style_reward(np.zeros(1), "lsgan")[0] == pytest.approx(0.75)
+
+
+def test_eval_draws_the_paths_of_its_episodes_and_of_the_probe(tmp_path, capsys):
+    from learner.app.cli import main
+
+    config = _write_run(tmp_path)
+    env = HumanoidEnv(config.env)
+    _save_untrained(tmp_path, config, env)
+    assert main(["eval", "--run", str(tmp_path), "--episodes", "2", "--directions", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert f"{tmp_path / 'eval_paths.png'}, the probe's in {tmp_path / 'eval_probe_paths.png'}" in printed
+    written = json.loads((tmp_path / "eval.json").read_text())
+    probe = read_paths_data(tmp_path / "eval_paths.json.gz")["direction_probe"]
+    assert set(probe) == {"ahead", "side", "behind"}
+    for direction, episodes in probe.items():
+        assert "episode_paths" not in written["direction_probe"][direction]
+        assert len(episodes) == 2
+        assert sum(e["targets_reached"] for e in episodes) / 2 == written["direction_probe"][direction][
+            "targets_per_episode"]
+    assert (tmp_path / "eval_probe_paths.png").stat().st_size > 10_000
+    # --no-paths draws nothing
+    out = tmp_path / "other.json"
+    assert main(["eval", "--run", str(tmp_path), "--episodes", "1", "--out", str(out), "--no-paths"]) == 0
+    assert "drew" not in capsys.readouterr().out
+    assert out.is_file() and not list(tmp_path.glob("other_paths*"))
+
+
+def _save_untrained(tmp_path, config, env):
+    ac = untrained_policy(env, SMALL_NET, seed=0)
+    disc = Discriminator(env.amp_obs_size, SMALL_NET.disc_hidden)
+    norm = lambda n: to_torch_tree(RunningNormalizer(n).state_dict())  # noqa: E731
+    save_checkpoint(tmp_path, {
+        "step": 2, "env_steps": 16, "policy_version": 2, "ppo": PPO(ac, config.ppo).state_dict(),
+        "amp": to_torch_tree(AMPDiscriminatorTrainer(disc, config.amp).state_dict()),
+        "obs_norm": norm(env.observation_size), "amp_norm": norm(env.amp_obs_size),
+        "balancer": {}, "actors": [], "rng": {}, "config": config.to_dict()})
 
 
 def test_corrupt_checkpoint_names_the_file(tmp_path):

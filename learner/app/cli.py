@@ -506,7 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", required=True, help="run folder written by `phased-amp train`")
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes, half from reference states, half from the default pose (default 20)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="where to write the figures (default RUN/eval.json)")
+    p.add_argument("--out", default=None, help="where to write the figures (default RUN/eval.json; the paths' "
+                                                 "figure and data go beside it, named after it)")
     p.add_argument("--directions", type=int, default=0, metavar="N",
                    help="also probe steering: N episodes each with every target ahead, to the side and behind "
                         "at 2-3 m (eval.json's direction_probe; default 0 = no probe)")

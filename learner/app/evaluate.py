@@ -159,7 +159,13 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     ``steps``, ``episodes``, ``seed`` and ``deterministic`` (mean action, else sampled with a generator
     seeded with ``seed``); ``forward_speed_mean`` (root velocity along the heading, m/s, over every
     step), ``clip_speed`` (the clips' mean speed) and their ratio ``speed_ratio``; with alternating starts,
-    ``from_reference`` and ``from_default_pose`` hold each half's fall rate and episode length.
+    ``from_reference`` and ``from_default_pose`` hold each half's fall rate and episode length;
+    ``episode_paths``, one dict per episode seen from above (coordinates in m rounded to the millimetre,
+    None where the state blew up): ``start`` (root x, y after the reset), ``start_heading`` (rad),
+    ``path`` (root x, y after every control step), ``targets`` in order (``xy``, ``status`` "reached",
+    "replaced" (unreached, by the timeout) or "open" at the end, and for the first two the ``step`` it
+    ended on), ``targets_reached``, ``fell`` (terminated), ``unstable``, ``default_pose``, ``steps``. It is large: :func:`evaluate_run`
+    writes it beside eval.json, not into it.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -179,11 +185,13 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     actor_critic.eval()
 
     lengths, returns, targets, unstable_eps = [], [], [], 0
-    qpos_frames, qvel_frames, amp_frames, task_rewards, fell = [], [], [], [], []
+    qpos_frames, qvel_frames, amp_frames, task_rewards, fell, paths = [], [], [], [], [], []
     for episode in range(int(episodes)):
         options = {"default_pose": bool(episode % 2)} if starts == "alternate" else None
-        obs, _ = env.reset(seed=int(seed) if episode == 0 else None, options=options)
-        steps, ret, info = 0, 0.0, {"targets_reached": 0, "unstable": False}
+        obs, info = env.reset(seed=int(seed) if episode == 0 else None, options=options)
+        start = env.data.qpos
+        path = _EpisodePath(start[:2], float(heading_angle(start[None, 3:7])[0]), info)
+        steps, ret = 0, 0.0
         while True:
             x = obs[None] if obs_norm is None else obs_norm.normalize(obs[None])
             action, _, _ = actor_critic.act(torch.as_tensor(x, dtype=torch.float32),
@@ -196,6 +204,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
             qpos_frames.append(data.qpos.copy())
             qvel_frames.append(data.qvel[:2].copy())
             amp_frames.append(info["amp_obs"])
+            path.step(data.qpos[:2], info)
             if terminated or truncated or (max_steps is not None and steps >= max_steps):
                 break
         lengths.append(steps)
@@ -203,6 +212,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
         targets.append(info["targets_reached"])
         fell.append(bool(terminated))
         unstable_eps += int(info["unstable"])
+        paths.append(path.finish(info, bool(terminated)))
     if was_training:
         actor_critic.train()
 
@@ -249,7 +259,43 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
         "starts": starts,
         **({"from_reference": _half(lengths[0::2], fell[0::2]), "from_default_pose": _half(lengths[1::2], fell[1::2])}
            if starts == "alternate" else {}),
+        "episode_paths": paths,
     }
+
+
+def _mm(value: float) -> float | None:
+    """A coordinate rounded to the millimetre; None where the state blew up."""
+    value = float(value)
+    return round(value, 3) if math.isfinite(value) else None
+
+
+class _EpisodePath:
+    """The top-down record of one evaluation episode: its root (x, y) after every control step and every
+    target it had, with how that target ended (see learner.app.paths_figure.TARGET_STATUSES)."""
+
+    def __init__(self, root_xy, heading: float, info: Mapping[str, Any]):
+        self.start = [_mm(v) for v in root_xy]
+        self.heading = _mm(heading)
+        self.default_pose = bool(info["default_pose"])
+        self.points: list[list[float | None]] = []
+        self.targets: list[dict[str, Any]] = [{"xy": [_mm(v) for v in info["target_xy"]]}]
+        self._target = np.array(info["target_xy"], dtype=float)
+
+    def step(self, root_xy, info: Mapping[str, Any]) -> None:
+        self.points.append([_mm(v) for v in root_xy])
+        new = np.asarray(info["target_xy"], dtype=float)
+        # a target that moved without a reach was replaced by the timeout (uncounted)
+        if info["target_reached"] or not np.array_equal(new, self._target, equal_nan=True):
+            self.targets[-1].update(status="reached" if info["target_reached"] else "replaced",
+                                    step=len(self.points))
+            self.targets.append({"xy": [_mm(v) for v in new]})
+            self._target = new.copy()
+
+    def finish(self, info: Mapping[str, Any], terminated: bool) -> dict[str, Any]:
+        self.targets[-1]["status"] = "open"
+        return {"start": self.start, "start_heading": self.heading, "path": self.points, "targets": self.targets,
+                "targets_reached": int(info["targets_reached"]), "fell": terminated,
+                "unstable": bool(info["unstable"]), "default_pose": self.default_pose, "steps": len(self.points)}
 
 
 def _half(lengths: list[int], fell: list[bool]) -> dict[str, Any]:
@@ -266,14 +312,15 @@ PROBE_SECTORS = {"ahead": ((-15.0, 15.0),), "side": ((75.0, 105.0), (-105.0, -75
 PROBE_DISTANCE = (2.0, 3.0)
 
 
-def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0) -> dict[str, dict[str, float]]:
+def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0) -> dict[str, dict[str, Any]]:
     """Targets per episode when every target lies ahead, to the side (left and right, half the episodes
     each) or behind at 2-3 m: whether the policy steers or only walks where its clips walk. Deterministic
-    policy, ``episodes`` per direction, the run's own env otherwise; no pose error."""
+    policy, ``episodes`` per direction, the run's own env otherwise; no pose error. Each direction's
+    ``episode_paths`` are its episodes' (see :func:`evaluate_policy`)."""
     out = {}
     for direction, sectors in PROBE_SECTORS.items():
         counts = [episodes // len(sectors) + (i < episodes % len(sectors)) for i in range(len(sectors))]
-        reached, falls = [], []
+        reached, falls, paths = [], [], []
         for (low, high), n in zip(sectors, counts):
             if n == 0:
                 continue
@@ -283,16 +330,20 @@ def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0) -> dict
                                 measure_pose=False)
             reached.append(r["targets_per_episode"] * n)
             falls.append(r["fall_rate"] * n)
+            paths += r["episode_paths"]
         out[direction] = {"targets_per_episode": sum(reached) / episodes, "fall_rate": sum(falls) / episodes,
-                          "episodes": episodes}
+                          "episodes": episodes, "episode_paths": paths}
     return out
 
 
 def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic: bool = True,
-                 out: Path | None = None, probe_episodes: int = 0) -> dict[str, Any]:
+                 out: Path | None = None, probe_episodes: int = 0, paths: bool = True) -> dict[str, Any]:
     """Evaluate the latest checkpoint of ``run_dir`` (see :func:`evaluate_policy`); writes ``out`` (default
     ``RUN/eval.json``) atomically and returns the same dict (with ``step``, ``env_steps``, ``checkpoint``,
-    ``motions``, and with ``probe_episodes`` > 0 the :func:`direction_probe` under ``direction_probe``).
+    ``motions``, and with ``probe_episodes`` > 0 the :func:`direction_probe` under ``direction_probe``),
+    without the episodes' paths: ``paths`` True writes those beside ``out`` instead, as a gzipped JSON
+    sidecar and figures (``RUN/eval_paths.json.gz``, ``eval_paths.png``, with a probe
+    ``eval_probe_paths.png``; learner.app.paths_figure).
 
     Raises CheckpointError naming the file for a missing / invalid config.json or checkpoint.
     """
@@ -302,8 +353,17 @@ def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic
                              seed=seed, deterministic=deterministic)
     result.update({"step": run.step, "env_steps": run.env_steps, "checkpoint": run.checkpoint.name,
                    "motions": list(run.config.env.motions)})
+    episode_paths = result.pop("episode_paths")
+    probe_paths = None
     if probe_episodes > 0:
         result["direction_probe"] = direction_probe(run, probe_episodes, seed)
-    write_json_atomic(run.run_dir / EVAL_FILE if out is None else Path(out), result)
+        probe_paths = {d: p.pop("episode_paths") for d, p in result["direction_probe"].items()}
+    out = run.run_dir / EVAL_FILE if out is None else Path(out)
+    write_json_atomic(out, result)
+    if paths:
+        from learner.app.paths_figure import write_eval_paths
+
+        write_eval_paths(out, episode_paths, run_name=run.run_dir.resolve().name, step=run.step,
+                         radius=run.config.env.target_reached_radius, probe=probe_paths)
     return result
 
