@@ -1,5 +1,5 @@
 """An experiment grid from its TOML file: configurations x motions x seeds at one budget, as the list of
-runs (each a validated TrainConfig) the runner trains."""
+runs (each a validated TrainConfig) the runner trains. The file's keys: experiments/README.md."""
 from __future__ import annotations
 
 import json
@@ -15,7 +15,9 @@ from learner.app.config import PRESETS, ConfigError, TrainConfig, preset_config
 BUDGETS = ("smoke", "cpu", "paper")
 _BUDGET_NAME = re.compile(r"[A-Za-z0-9_-]+")
 _GRID_KEYS = {"name", "description", "preset", "motions", "seeds", "eval_episodes", "probe_episodes",
-              "configurations", "budgets", "judge"}
+              "configurations", "budgets", "judge", "settings", "figures"}
+#: The figures a grid may ask for beside figure1.png and weights.png (``figures = [...]``).
+FIGURES = ("frontier",)
 _CONFIGURATION_KEYS = {"description", "settings", "same_as", "paper_disc_reward"}
 _BUDGET_KEYS = {"iterations", "motions", "seeds", "configurations", "settings", "eval_episodes",
                 "probe_episodes", "judge", "description"}
@@ -60,6 +62,8 @@ class Grid:
     source: dict[str, Any]
     #: Episodes per direction of each run's steering probe (learner.app.evaluate.direction_probe); 0 = none.
     probe_episodes: int = 0
+    #: The extra figures (and their results.md sections) the grid asks for: names in FIGURES.
+    figures: tuple[str, ...] = ()
 
     def configuration(self, name: str) -> Configuration:
         return next(c for c in self.configurations if c.name == name)
@@ -126,7 +130,8 @@ def read_grid_file(path: Path) -> dict[str, Any]:
 
 def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Grid:
     """The grid of the TOML file at ``path`` at ``budget``, every run's config built and validated
-    (preset, then the configuration's settings, then the budget's; ConfigError naming the problem)."""
+    (preset, then the grid's settings, the configuration's, then the budget's; ConfigError naming the
+    problem)."""
     path = Path(path)
     data = read_grid_file(path) if data is None else data
     _check_keys(path, "the file", data, _GRID_KEYS)
@@ -186,6 +191,10 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
     judge = {**JUDGE_DEFAULTS, **_check_keys(path, "[judge]", data.get("judge", {}), set(JUDGE_DEFAULTS)),
              **_check_keys(path, f"[budgets.{budget}] judge", b.get("judge", {}), set(JUDGE_DEFAULTS))}
     budget_settings = _settings(path, f"[budgets.{budget}] settings", b.get("settings", {}))
+    grid_settings = _settings(path, "settings", data.get("settings", {}))
+    figures = data.get("figures", [])
+    if not isinstance(figures, list) or not all(isinstance(f, str) for f in figures) or set(figures) - set(FIGURES):
+        raise _fail(path, f"figures = {figures!r}: expected a list of {list(FIGURES)}")
 
     # Seed-major order: an interrupted grid has compared every configuration on the first seeds.
     runs = []
@@ -198,11 +207,12 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
                 try:
                     config = preset_config(preset, motion=motion, iterations=iterations, seed=seed,
                                            out=f"runs/{name}")
-                    config = config.with_settings(_as_setting_strings({**c.settings, **budget_settings}))
+                    settings = {**grid_settings, **c.settings, **budget_settings}
+                    config = config.with_settings(_as_setting_strings(settings))
                 except ConfigError as exc:
                     raise _fail(path, f"run {name}: {exc}") from None
                 runs.append(RunSpec(name, c.name, motion, seed, config))
     return Grid(name=str(data.get("name", path.stem)), description=str(data.get("description", "")),
                 budget=budget, iterations=iterations, configurations=tuple(selected), motions=motions,
                 seeds=seeds, eval_episodes=episodes, judge=judge, runs=tuple(runs), source=data,
-                probe_episodes=probe)
+                probe_episodes=probe, figures=tuple(dict.fromkeys(figures)))

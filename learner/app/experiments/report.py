@@ -179,9 +179,9 @@ def identical_configurations(grid: Grid, curves: Mapping[str, Sequence[Mapping[s
 
 def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Mapping[str, Mapping[str, Any]],
                      meta: Mapping[str, Any], judge: Mapping[str, Any] | None,
-                     identical: Sequence[tuple[str, str, str]] = ()) -> str:
+                     identical: Sequence[tuple[str, str, str]] = (), sections: Sequence[str] = ()) -> str:
     """``results.md``: how it was made, what the numbers mean, the table, differences to the baseline,
-    and every run."""
+    the lines of ``sections`` (a figure's section), and every run."""
     done, planned = len(results), len(grid.runs)
     lines = [f"# Experiment `{grid.name}`, budget `{grid.budget}`", "",
              grid.description, "",
@@ -192,6 +192,8 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
              f"- budget `{grid.budget}`: {grid.iterations} learner steps per run; seeds {list(grid.seeds)}; "
              f"motions {list(grid.motions)}; evaluation: {grid.eval_episodes} episodes per run, deterministic "
              f"policy, half from clip frames, half from the default pose", ""]
+    if grid.source.get("settings"):
+        lines[-1:-1] = ["- every configuration: " + ", ".join(f"`{k}={v}`" for k, v in grid.source["settings"].items())]
     for c in grid.configurations:
         lines.append(f"- `{c.name}`: {c.description}" + (f" (the same runs as `{c.same_as}`)" if c.same_as else ""))
     lines += ["", "## What the numbers are", "",
@@ -243,6 +245,7 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
                 m, ci = d[col]
                 cells.append("-" if not math.isfinite(m) else (f"{m:+.3f}" + (f" ± {ci:.3f}" if math.isfinite(ci) else "")))
             lines.append(f"| {d['configuration']} | {d['motion']} | " + " | ".join(cells) + " |")
+    lines += list(sections)
     lines += ["", "## Runs", "",
               "| run | env steps | training s | env steps/s | disc reward | judge reward | pose error | targets | "
               "fall rate | final w_task / w_style (applied; scheduled) |", "|---|---|---|---|---|---|---|---|---|---|"]
@@ -273,5 +276,7 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
                              f"trained again once every {motion} run has finished.")
     lines += ["", "Figures: `figure1.png` (discriminator loss over training with the 20 % / 30 % boundaries, "
               "final discriminator rewards per motion and configuration, weighted pose errors) and `weights.png` "
-              "(applied and scheduled weights over training per configuration).", ""]
+              "(applied and scheduled weights over training per configuration)"
+              + ("; `frontier.png` (targets per episode against pose error, one small marker per run, the means "
+                 "with 95 % intervals per configuration)" if "frontier" in grid.figures else "") + ".", ""]
     return "\n".join(lines)

@@ -15,6 +15,7 @@ import ray
 from actors.ray_setup import ClusterUnreachable, start_ray
 from learner.app.config import HOSTING_FIELDS, ConfigError, TrainConfig, differing_fields
 from learner.app.experiments.figures import figure1, weights_figure
+from learner.app.experiments.frontier import frontier_figure, frontier_markdown
 from learner.app.experiments.grid import Grid, RunSpec, load_grid, read_grid_file
 from learner.app.experiments.judge import judge_motion
 from learner.app.experiments.report import identical_configurations, results_csv, results_markdown, table_rows
@@ -143,7 +144,8 @@ def _judged(out: Path, grid: Grid, results: dict[str, dict], log: Callable[[str]
 
 
 def write_report(out: Path, grid: Grid, meta: dict[str, Any], log: Callable[[str], None] = print) -> dict[str, Path]:
-    """Judge the finished runs and write results.csv, results.md, figure1.png and weights.png."""
+    """Judge the finished runs and write results.csv, results.md, figure1.png, weights.png and the grid's
+    extra figures (frontier.png)."""
     out = Path(out)
     results = {s.name: r for s in grid.runs if (r := read_result(run_dir_of(out, s))) is not None}
     judge = _judged(out, grid, results, log)
@@ -152,11 +154,14 @@ def write_report(out: Path, grid: Grid, meta: dict[str, Any], log: Callable[[str
     rows = table_rows(grid, results)
     paths = {"results.csv": out / "results.csv", "results.md": out / "results.md",
              "figure1.png": out / "figure1.png", "weights.png": out / "weights.png"}
+    sections = frontier_markdown(grid, results, curves) if "frontier" in grid.figures else []
     write_atomic(paths["results.csv"], results_csv(rows))
     write_atomic(paths["results.md"], results_markdown(grid, rows, results, meta, judge,
-                                                       identical_configurations(grid, curves)))
+                                                       identical_configurations(grid, curves), sections))
     figure1(grid, results, curves, paths["figure1.png"])
     weights_figure(grid, curves, paths["weights.png"])
+    if "frontier" in grid.figures:
+        paths["frontier.png"] = frontier_figure(grid, results, out / "frontier.png")
     return paths
 
 
