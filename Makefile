@@ -16,6 +16,7 @@ venv: $(STAMP)
 # The main job: the shipped walk policy evaluated and rendered (seconds), then a short phased-AMP training
 # run on walk (a few minutes on 2 cores; it learns to stay up longer, not yet to walk), evaluated and rendered.
 PRETRAINED ?= pretrained/walk
+STEERING ?= pretrained/locomotion
 RUN_DIR ?= runs/walk-short
 RUN_ARGS ?= --motion walk --schedule phased --iterations 300 --update-interval 10 --seed 0
 # The slowest tests, listed after every suite run (the suite aims at about 15 minutes).
@@ -26,6 +27,10 @@ run: $(STAMP) gl
 	$(BIN)/phased-amp eval --run $(PRETRAINED) --out runs/pretrained-walk-eval.json > /dev/null
 	@$(BIN)/python -c "import json; r = json.load(open('runs/pretrained-walk-eval.json')); print('  fall rate %.2f, episode length %.0f of 300 steps, forward speed %.2f of the clip\'s %.2f m/s, pose error %.3f, %.2f targets per episode' % (r['fall_rate'], r['episode_length_mean'], r['forward_speed_mean'], r['clip_speed'], r['pose_error'], r['targets_per_episode']))"
 	$(BIN)/phased-amp render --run $(PRETRAINED) --out runs/pretrained-walk.mp4
+	@echo "== the shipped steering policy ($(STEERING)): targets anywhere, ahead, to the side and behind, and a video =="
+	$(BIN)/phased-amp eval --run $(STEERING) --directions 6 --out runs/pretrained-locomotion-eval.json > /dev/null
+	@$(BIN)/python -c "import json; r = json.load(open('runs/pretrained-locomotion-eval.json')); p = r['direction_probe']; print('  fall rate %.2f, pose error %.3f against the dataset, %.2f targets per episode; ahead / side / behind %.2f / %.2f / %.2f (paths from above: runs/pretrained-locomotion-eval_paths.png, runs/pretrained-locomotion-eval_probe_paths.png)' % (r['fall_rate'], r['pose_error'], r['targets_per_episode'], p['ahead']['targets_per_episode'], p['side']['targets_per_episode'], p['behind']['targets_per_episode']))"
+	$(BIN)/phased-amp render --run $(STEERING) --out runs/pretrained-locomotion.mp4 --seed 1 --no-reference
 	@echo "== a short training run on walk ($(RUN_DIR)): about 1.2 M env steps; the shipped policy took 9.8 M =="
 	@if [ -f $(RUN_DIR)/summary.json ]; then \
 	  echo "$(RUN_DIR) already holds a finished run: evaluating it (rm -r $(RUN_DIR) to train afresh)"; \
@@ -37,7 +42,7 @@ run: $(STAMP) gl
 	$(BIN)/phased-amp eval --run $(RUN_DIR) > /dev/null
 	@$(BIN)/python -c "import json; r = json.load(open('$(RUN_DIR)/eval.json')); print('  short run: fall rate %.2f, episode length %.0f of 300 steps, pose error %.3f (it stays up longer than an untrained policy, about 21 steps, but does not walk yet)' % (r['fall_rate'], r['episode_length_mean'], r['pose_error']))"
 	$(BIN)/phased-amp render --run $(RUN_DIR) --out $(RUN_DIR)/walk.mp4 --seconds 4
-	@echo "videos: runs/pretrained-walk.mp4 $(RUN_DIR)/walk.mp4   curves: $(RUN_DIR)/curves.png   evaluation: $(RUN_DIR)/eval.json, paths from above: $(RUN_DIR)/eval_paths.png"
+	@echo "videos: runs/pretrained-walk.mp4 runs/pretrained-locomotion.mp4 $(RUN_DIR)/walk.mp4   curves: $(RUN_DIR)/curves.png   evaluation: $(RUN_DIR)/eval.json, paths from above: $(RUN_DIR)/eval_paths.png"
 
 # Offscreen rendering needs an EGL or OSMesa library: install Debian's when neither is there.
 gl:

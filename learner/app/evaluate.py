@@ -6,7 +6,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -312,13 +312,17 @@ PROBE_SECTORS = {"ahead": ((-15.0, 15.0),), "side": ((75.0, 105.0), (-105.0, -75
 PROBE_DISTANCE = (2.0, 3.0)
 
 
-def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0) -> dict[str, dict[str, Any]]:
+def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0,
+                    directions: Sequence[str] | None = None) -> dict[str, dict[str, Any]]:
     """Targets per episode when every target lies ahead, to the side (left and right, half the episodes
     each) or behind at 2-3 m: whether the policy steers or only walks where its clips walk. Deterministic
     policy, ``episodes`` per direction, the run's own env otherwise; no pose error. Each direction's
-    ``episode_paths`` are its episodes' (see :func:`evaluate_policy`)."""
+    ``episode_paths`` are its episodes' (see :func:`evaluate_policy`). ``directions``: some of
+    PROBE_SECTORS' names only (None: all)."""
     out = {}
     for direction, sectors in PROBE_SECTORS.items():
+        if directions is not None and direction not in directions:
+            continue
         counts = [episodes // len(sectors) + (i < episodes % len(sectors)) for i in range(len(sectors))]
         reached, falls, paths = [], [], []
         for (low, high), n in zip(sectors, counts):
