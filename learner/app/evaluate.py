@@ -164,8 +164,8 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     None where the state blew up): ``start`` (root x, y after the reset), ``start_heading`` (rad),
     ``path`` (root x, y after every control step), ``targets`` in order (``xy``, ``status`` "reached",
     "replaced" (unreached, by the timeout) or "open" at the end, and for the first two the ``step`` it
-    ended on), ``targets_reached``, ``fell`` (terminated), ``unstable``, ``default_pose``, ``steps``. It is large: :func:`evaluate_run`
-    writes it beside eval.json, not into it.
+    ended on), ``targets_reached``, ``fell`` (terminated), ``unstable``, ``default_pose``, ``steps``. It is
+    large: :func:`evaluate_run` writes it beside eval.json, not into it.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -269,6 +269,17 @@ def _mm(value: float) -> float | None:
     return round(value, 3) if math.isfinite(value) else None
 
 
+def ended_target(previous_xy, info: Mapping[str, Any]) -> str | None:
+    """How the target of ``previous_xy`` ended at the env step that returned ``info``: "reached",
+    "replaced" (it moved without a reach: the timeout replaced it, uncounted), or None (still the target)."""
+    if info["target_reached"]:
+        return "reached"
+    if not np.array_equal(np.asarray(info["target_xy"], dtype=float), np.asarray(previous_xy, dtype=float),
+                          equal_nan=True):
+        return "replaced"
+    return None
+
+
 class _EpisodePath:
     """The top-down record of one evaluation episode: its root (x, y) after every control step and every
     target it had, with how that target ended (see learner.app.paths_figure.TARGET_STATUSES)."""
@@ -283,13 +294,11 @@ class _EpisodePath:
 
     def step(self, root_xy, info: Mapping[str, Any]) -> None:
         self.points.append([_mm(v) for v in root_xy])
-        new = np.asarray(info["target_xy"], dtype=float)
-        # a target that moved without a reach was replaced by the timeout (uncounted)
-        if info["target_reached"] or not np.array_equal(new, self._target, equal_nan=True):
-            self.targets[-1].update(status="reached" if info["target_reached"] else "replaced",
-                                    step=len(self.points))
-            self.targets.append({"xy": [_mm(v) for v in new]})
-            self._target = new.copy()
+        status = ended_target(self._target, info)
+        if status is not None:
+            self.targets[-1].update(status=status, step=len(self.points))
+            self.targets.append({"xy": [_mm(v) for v in info["target_xy"]]})
+            self._target = np.array(info["target_xy"], dtype=float)
 
     def finish(self, info: Mapping[str, Any], terminated: bool) -> dict[str, Any]:
         self.targets[-1]["status"] = "open"

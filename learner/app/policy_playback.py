@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import torch
 
-from learner.app.evaluate import RunArtifacts
+from learner.app.evaluate import RunArtifacts, ended_target
 from motions.rotations import heading_angle, quat_mul, yaw_quat
 
 #: Where the reference character walks beside the policy: metres to the policy's left.
@@ -25,11 +25,12 @@ TRAIL_EVERY = 5
 
 class PolicyPlayback:
     """``run``'s env with its policy acting: :meth:`reset` starts an episode, :meth:`step` takes one control
-    step, :meth:`draw` adds the reference pose and the target to a scene of the env's current state.
+    step, :meth:`draw` adds the reference pose, the trail and the targets to a scene of the env's current state.
 
     ``obs`` / ``info`` are the env's latest; ``steps`` counts the episode's control steps; ``terminated``
-    (fell) and ``truncated`` (time limit) are those of the latest step; ``past_targets`` holds this episode's
-earlier targets as (x, y, reached) and ``trail`` the root's ground positions every TRAIL_EVERY steps."""
+    (fell) and ``truncated`` (time limit) are those of the latest step; ``past_targets`` holds this
+    episode's earlier targets as (x, y, reached) and ``trail`` the root's ground positions every
+    TRAIL_EVERY steps."""
 
     def __init__(self, run: RunArtifacts):
         self.run = run
@@ -56,8 +57,9 @@ earlier targets as (x, y, reached) and ``trail`` the root's ground positions eve
         previous = self.info["target_xy"]
         self.obs, _, terminated, truncated, self.info = self.env.step(action[0].numpy())
         self.steps += 1
-        if self.info["target_reached"] or not np.array_equal(previous, self.info["target_xy"]):
-            self.past_targets.append((float(previous[0]), float(previous[1]), bool(self.info["target_reached"])))
+        status = ended_target(previous, self.info)
+        if status is not None:
+            self.past_targets.append((float(previous[0]), float(previous[1]), status == "reached"))
         if self.steps % TRAIL_EVERY == 0:
             self.trail.append(self.env.data.qpos[0:2].copy())
         self.terminated, self.truncated = bool(terminated), bool(truncated)

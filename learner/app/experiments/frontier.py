@@ -173,9 +173,9 @@ def frontier_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]],
     lines = ["", "## The frontier: targets per episode against pose error (`frontier.png`)", "",
              "Per configuration, the mean ± 95 % interval over its runs; a point dominates another when its "
              "means have both more targets per episode and a lower pose error.", ""]
-    probe = any(p.probe for m in grid.motions for p in frontier_points(grid, results, m, curves))
-    for motion in grid.motions:
-        points = frontier_points(grid, results, motion, curves)
+    by_motion = {m: frontier_points(grid, results, m, curves) for m in grid.motions}
+    probe = any(p.probe for points in by_motion.values() for p in points)
+    for motion, points in by_motion.items():
         if len(grid.motions) > 1:
             lines += [f"### {motion}", ""]
         head = ("| configuration | task weight | runs | targets per episode | pose error | fall rate |"
