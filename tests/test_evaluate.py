@@ -314,6 +314,34 @@ def test_eval_draws_the_paths_of_its_episodes_and_of_the_probe(tmp_path, capsys)
     assert out.is_file() and not list(tmp_path.glob("other_paths*"))
 
 
+def test_eval_keeps_every_target_unless_told_to_use_the_training_timeout(tmp_path, capsys):
+    """A run trained with env.target_timeout_seconds is scored on the task itself (targets stay until
+    reached), its figure with the timeout beside it; --training-timeout scores it as it trained."""
+    from learner.app.cli import main
+
+    config = _write_run(tmp_path)
+    config.env = config.env.replace(task_form="location", target_timeout_seconds=0.1, target_distance=(20.0, 30.0))
+    config.validate().save(tmp_path / "config.json")
+    _save_untrained(tmp_path, config, HumanoidEnv(config.env))
+
+    def statuses(paths):
+        return {t.get("status") for episode in paths for t in episode["targets"]}
+
+    assert main(["eval", "--run", str(tmp_path), "--episodes", "2", "--directions", "1"]) == 0
+    written = json.loads((tmp_path / "eval.json").read_text())
+    assert written["target_timeout_seconds"] == 0.0 and written["training_target_timeout_seconds"] == 0.1
+    assert written["with_training_timeout"] == {"targets_per_episode": 0.0, "fall_rate": written["fall_rate"]}
+    data = read_paths_data(tmp_path / "eval_paths.json.gz")
+    assert statuses(data["episodes"]) == {"open"}  # 0.3 s episodes, targets 20 m away: never replaced
+    assert all(statuses(p) == {"open"} for p in data["direction_probe"].values())
+
+    assert main(["eval", "--run", str(tmp_path), "--episodes", "2", "--training-timeout"]) == 0
+    capsys.readouterr()
+    written = json.loads((tmp_path / "eval.json").read_text())
+    assert written["target_timeout_seconds"] == 0.1 and "with_training_timeout" not in written
+    assert "replaced" in statuses(read_paths_data(tmp_path / "eval_paths.json.gz")["episodes"])
+
+
 def _save_untrained(tmp_path, config, env):
     ac = untrained_policy(env, SMALL_NET, seed=0)
     disc = Discriminator(env.amp_obs_size, SMALL_NET.disc_hidden)

@@ -206,7 +206,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if args.directions < 0:
             raise ConfigError(f"--directions {args.directions}: expected episodes per direction >= 0")
         result = evaluate_run(Path(args.run), episodes=args.episodes, seed=args.seed, out=out,
-                              probe_episodes=args.directions, paths=not args.no_paths)
+                              probe_episodes=args.directions, paths=not args.no_paths,
+                              target_timeout=None if args.training_timeout else 0.0)
     except (CheckpointError, ConfigError) as exc:
         print(f"phased-amp eval: {exc}", file=sys.stderr)
         return 2
@@ -511,6 +512,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--directions", type=int, default=0, metavar="N",
                    help="also probe steering: N episodes each with every target ahead, to the side and behind "
                         "at 2-3 m (eval.json's direction_probe; default 0 = no probe)")
+    p.add_argument("--training-timeout", action="store_true",
+                   help="replace unreached targets after the run's env.target_timeout_seconds, as in its "
+                        "training (default: every target stays until it is reached; a run trained with a "
+                        "timeout also reports its figure with it, eval.json's with_training_timeout)")
     p.add_argument("--no-paths", action="store_true",
                    help="skip the top-down figure of the episodes' paths and targets (RUN/eval_paths.png, "
                         "with --directions also RUN/eval_probe_paths.png) and its data (RUN/eval_paths.json.gz)")

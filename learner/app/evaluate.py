@@ -349,8 +349,18 @@ def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0,
     return out
 
 
+def with_target_timeout(run: RunArtifacts, seconds: float) -> RunArtifacts:
+    """``run`` with its env (and config) replacing an unreached target after ``seconds`` (0: never)."""
+    if seconds == run.config.env.target_timeout_seconds:
+        return run
+    env_config = dataclasses.replace(run.config.env, target_timeout_seconds=float(seconds))
+    return dataclasses.replace(run, config=dataclasses.replace(run.config, env=env_config),
+                               env=HumanoidEnv(env_config))
+
+
 def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic: bool = True,
-                 out: Path | None = None, probe_episodes: int = 0, paths: bool = True) -> dict[str, Any]:
+                 out: Path | None = None, probe_episodes: int = 0, paths: bool = True,
+                 target_timeout: float | None = 0.0) -> dict[str, Any]:
     """Evaluate the latest checkpoint of ``run_dir`` (see :func:`evaluate_policy`); writes ``out`` (default
     ``RUN/eval.json``) atomically and returns the same dict (with ``step``, ``env_steps``, ``checkpoint``,
     ``motions``, and with ``probe_episodes`` > 0 the :func:`direction_probe` under ``direction_probe``),
@@ -358,14 +368,28 @@ def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic
     sidecar and figures (``RUN/eval_paths.json.gz``, ``eval_paths.png``, with a probe
     ``eval_probe_paths.png``; learner.app.paths_figure).
 
+    ``target_timeout``: seconds after which an unreached target is replaced during the evaluation; 0 (the
+    default) keeps every target until it is reached, the task itself, so that a run trained with
+    ``env.target_timeout_seconds`` (a training device) is scored like any other; None uses the run's own.
+    A run trained with a timeout and scored without also gets ``with_training_timeout``: its targets per
+    episode and fall rate with that timeout (same episodes and seed, no pose error).
+
     Raises CheckpointError naming the file for a missing / invalid config.json or checkpoint.
     """
-    run = load_run(Path(run_dir))
+    trained = load_run(Path(run_dir))
+    timeout = trained.config.env.target_timeout_seconds if target_timeout is None else float(target_timeout)
+    run = with_target_timeout(trained, timeout)
     result = evaluate_policy(run.actor_critic, run.env, obs_norm=run.obs_norm, discriminator=run.discriminator,
                              amp_norm=run.amp_norm, style_form=run.config.amp.form, episodes=episodes,
                              seed=seed, deterministic=deterministic)
     result.update({"step": run.step, "env_steps": run.env_steps, "checkpoint": run.checkpoint.name,
-                   "motions": list(run.config.env.motions)})
+                   "motions": list(run.config.env.motions), "target_timeout_seconds": timeout,
+                   "training_target_timeout_seconds": trained.config.env.target_timeout_seconds})
+    if run is not trained and trained.config.env.target_timeout_seconds > 0:
+        cut = evaluate_policy(trained.actor_critic, trained.env, obs_norm=trained.obs_norm, episodes=episodes,
+                              seed=seed, deterministic=deterministic, measure_pose=False)
+        result["with_training_timeout"] = {"targets_per_episode": cut["targets_per_episode"],
+                                           "fall_rate": cut["fall_rate"]}
     episode_paths = result.pop("episode_paths")
     probe_paths = None
     if probe_episodes > 0:
