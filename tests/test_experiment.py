@@ -85,12 +85,16 @@ def test_resuming_skips_finished_runs_and_finishes_an_interrupted_one(smoke, tmp
     for p in (victim / "checkpoints").glob("step-*.pt"):
         if p.name != "step-0000003.pt":
             p.unlink()
+    # another run's result hidden: --only trains the named run alone and says runs are left
+    other = copy / "runs" / "run1-walk-s0" / "result.json"
+    other.rename(other.with_suffix(".hidden"))
     lines = []
-    status = run_experiment(PAPER, "smoke", copy, command="test", log=lines.append)
-    assert status == 0, lines
-    assert lines[0].startswith("experiment paper/smoke: 18 runs, 17 finished before, 1 to train"), lines[0]
+    status = run_experiment(PAPER, "smoke", copy, command="test", log=lines.append, only=["run2-jog-s0"])
+    assert status == 3, lines
+    assert lines[0].startswith("experiment paper/smoke: 18 runs, 16 finished before, 1 to train"), lines[0]
     finished = [line for line in lines if line.startswith("finished ")]
     assert len(finished) == 1 and finished[0].startswith("finished run2-jog-s0"), finished
+    other.with_suffix(".hidden").rename(other)
     for p, stamp in stamps.items():
         if p.parent != victim:
             assert p.stat().st_mtime_ns == stamp, p
@@ -111,6 +115,13 @@ def test_resuming_skips_finished_runs_and_finishes_an_interrupted_one(smoke, tmp
     # the judge already trained on jog is kept (not thrown away) while a jog run is left
     judge = json.loads((copy / "judge.json").read_text())
     assert set(judge) == set(load_grid(PAPER, "smoke").motions) and "run2-jog-s0" in judge["jog"]["runs"]
+
+
+def test_only_names_runs_of_the_grid(tmp_path):
+    with pytest.raises(ConfigError, match=r"--only run9-walk-s0: no run run9-walk-s0 in .*paper.toml.*baseline-walk-s0"):
+        run_experiment(PAPER, "smoke", tmp_path / "out", command="test", log=lambda line: None,
+                       only=["run9-walk-s0"])
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_run_folder_of_other_settings_is_refused(smoke, tmp_path):

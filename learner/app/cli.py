@@ -359,7 +359,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     try:
         return run_experiment(Path(args.config), args.budget, out, parallel=args.parallel, address=args.address,
                               max_runs=args.max_runs, progress_every=args.progress_every, command=command,
-                              report_only=args.report_only)
+                              report_only=args.report_only,
+                              only=None if args.only is None else [n.strip() for n in args.only.split(",")])
     except (ConfigError, CheckpointError) as exc:
         print(f"phased-amp experiment: {exc}", file=sys.stderr)
         return 2
@@ -497,6 +498,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="runs at once (default: the cluster's CPUs / rollout actors per run)")
     p.add_argument("--max-runs", type=int, default=None,
                    help="train at most this many unfinished runs in this call, then report (exit 3 if runs are left)")
+    p.add_argument("--only", default=None, metavar="RUN[,RUN...]",
+                   help="train only these runs of the grid (names as under OUT/runs, e.g. phased-walk-s0); "
+                        "the report still covers every finished run")
     p.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
     p.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (default 60)")
     p.add_argument("--report-only", action="store_true",

@@ -8,7 +8,7 @@ import os
 import subprocess
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import ray
 
@@ -189,12 +189,18 @@ def _write_experiment_file(out: Path, grid_path: Path, grid: Grid, command: str,
 
 def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | None = None,
                    address: str | None = None, max_runs: int | None = None, progress_every: float = 60.0,
-                   command: str = "", log: Callable[[str], None] = print, report_only: bool = False) -> int:
-    """Train every unfinished run of the grid (at most ``parallel`` at once, at most ``max_runs`` in this
-    call; none with ``report_only``), then write the report. Returns 0 when every run has finished, 1 if
-    a run failed, 3 if runs are left."""
+                   command: str = "", log: Callable[[str], None] = print, report_only: bool = False,
+                   only: Sequence[str] | None = None) -> int:
+    """Train every unfinished run of the grid (only those named in ``only`` if given; at most ``parallel``
+    at once, at most ``max_runs`` in this call; none with ``report_only``), then write the report. Returns
+    0 when every run has finished, 1 if a run failed, 3 if runs are left."""
     grid_path, out = Path(grid_path), Path(out)
     grid = load_grid(grid_path, budget, read_grid_file(grid_path))
+    if only is not None:
+        unknown = sorted(set(only) - {s.name for s in grid.runs})
+        if unknown or not only:
+            raise ConfigError(f"--only {','.join(only)}: no run {', '.join(unknown) or '(none given)'} in "
+                              f"{grid_path} at budget {budget} (its runs: {', '.join(s.name for s in grid.runs)})")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder")
     check_existing_runs(out, grid)
@@ -202,6 +208,7 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
     meta = _write_experiment_file(out, grid_path, grid, command, record_session=not report_only)
     todo = [s for s in grid.runs if read_result(run_dir_of(out, s)) is None]
     done = len(grid.runs) - len(todo)
+    todo = [s for s in todo if only is None or s.name in only]
     if max_runs is not None or report_only:
         todo = [] if report_only else todo[:max_runs]
     failures: list[str] = []
