@@ -28,7 +28,7 @@ run: $(STAMP) gl
 	@$(BIN)/python -c "import json; r = json.load(open('runs/pretrained-walk-eval.json')); print('  fall rate %.2f, episode length %.0f of 300 steps, forward speed %.2f of the clip\'s %.2f m/s, pose error %.3f, %.2f targets per episode' % (r['fall_rate'], r['episode_length_mean'], r['forward_speed_mean'], r['clip_speed'], r['pose_error'], r['targets_per_episode']))"
 	$(BIN)/phased-amp render --run $(PRETRAINED) --out runs/pretrained-walk.mp4
 	@echo "== the shipped steering policy ($(STEERING)): targets anywhere, ahead, to the side and behind, and a video =="
-	$(BIN)/phased-amp eval --run $(STEERING) --directions 6 --out runs/pretrained-locomotion-eval.json > /dev/null
+	$(BIN)/phased-amp eval --run $(STEERING) --directions 24 --out runs/pretrained-locomotion-eval.json > /dev/null
 	@$(BIN)/python -c "import json; r = json.load(open('runs/pretrained-locomotion-eval.json')); p = r['direction_probe']; print('  fall rate %.2f, pose error %.3f against the dataset, %.2f targets per episode; ahead / side / behind %.2f / %.2f / %.2f (paths from above: runs/pretrained-locomotion-eval_paths.png, runs/pretrained-locomotion-eval_probe_paths.png)' % (r['fall_rate'], r['pose_error'], r['targets_per_episode'], p['ahead']['targets_per_episode'], p['side']['targets_per_episode'], p['behind']['targets_per_episode']))"
 	$(BIN)/phased-amp render --run $(STEERING) --out runs/pretrained-locomotion.mp4 --seed 1 --no-reference
 	@echo "== a short training run on walk ($(RUN_DIR)): about 1.2 M env steps; the shipped policy took 9.8 M =="

@@ -16,6 +16,7 @@ from learner.app.checkpoint import CheckpointError, save_checkpoint, to_torch_tr
 from learner.app.config import NetworkConfig, preset_config
 from learner.app.evaluate import evaluate_policy, evaluate_run, load_run, untrained_policy
 from learner.app.paths_figure import read_paths_data
+from learner.app.stats import mean_ci
 from motions.pose_error import PoseErrorMetric, quat_angle
 from learner.ppo import PPO
 from motions import load_clip, load_model
@@ -281,6 +282,7 @@ def test_evaluate_run_end_to_end(tmp_path):
     assert "episode_paths" not in result and "episode_paths" not in written
     sidecar = read_paths_data(tmp_path / "eval_paths.json.gz")
     assert sidecar["episodes"] == json.loads(json.dumps(paths)) and sidecar["step"] == 4
+    assert result["targets_per_episode_ci95"] == mean_ci([e["targets_reached"] for e in paths])[1]
     assert sidecar["target_reached_radius"] == config.env.target_reached_radius
     assert (tmp_path / "eval_paths.png").stat().st_size > 10_000
     # and the style reward really goes through the amp normaliser: without it the number changes
@@ -304,6 +306,8 @@ def test_eval_draws_the_paths_of_its_episodes_and_of_the_probe(tmp_path, capsys)
     for direction, episodes in probe.items():
         assert "episode_paths" not in written["direction_probe"][direction]
         assert len(episodes) == 2
+        assert written["direction_probe"][direction]["targets_per_episode_ci95"] == mean_ci(
+            [e["targets_reached"] for e in episodes])[1]
         assert sum(e["targets_reached"] for e in episodes) / 2 == written["direction_probe"][direction][
             "targets_per_episode"]
     assert (tmp_path / "eval_probe_paths.png").stat().st_size > 10_000

@@ -13,7 +13,7 @@ import pytest
 
 from learner.app.config import ConfigError
 from learner.app.experiments.grid import load_grid
-from learner.app.experiments.report import mean_ci, welch_difference
+from learner.app.stats import mean_ci, welch_difference
 from learner.app.experiments.run_task import read_curves
 from learner.app.experiments.runner import run_experiment
 
@@ -184,13 +184,13 @@ def test_the_recorded_command_names_paths_inside_the_checkout_relative_to_it(mon
 def test_the_steering_grid_defines_its_own_budgets_and_probes_steering(tmp_path):
     steering = ROOT / "experiments" / "steering.toml"
     grid = load_grid(steering, "screen")  # a budget name of its own
-    assert grid.iterations == 1500 and grid.probe_episodes == 6 and grid.motions == ("locomotion",)
+    assert grid.iterations == 1500 and grid.probe_episodes == 24 and grid.motions == ("locomotion",)
     forms = {r.configuration: (r.config.env.task_form, r.config.env.target_timeout_seconds) for r in grid.runs}
     assert forms == {"amp-form": ("amp", 0.0), "location": ("location", 0.0), "location-timeout": ("location", 5.0)}
     assert all(r.config.env.motions == ("locomotion",) for r in grid.runs)
     with pytest.raises(ConfigError, match=r"has no \[budgets.paper\] table \(it has: smoke, screen, cpu\)"):
         load_grid(steering, "paper")
     bad = tmp_path / "grid.toml"
-    bad.write_text(steering.read_text().replace("probe_episodes = 6", "probe_episodes = -1"))
+    bad.write_text(steering.read_text().replace("probe_episodes = 24", "probe_episodes = -1"))
     with pytest.raises(ConfigError, match="probe_episodes"):
         load_grid(bad, "screen")

@@ -20,7 +20,7 @@ def test_the_frontier_grid_runs_five_fixed_weights_and_the_phased_balancer_on_th
     for budget, iterations, seeds in (("smoke", 6, (0,)), ("cpu", 6000, (0, 1))):
         grid = load_grid(FRONTIER, budget)
         assert grid.iterations == iterations and grid.seeds == seeds and grid.motions == ("locomotion",)
-        assert grid.figures == ("frontier",) and grid.probe_episodes == (1 if budget == "smoke" else 6)
+        assert grid.figures == ("frontier",) and grid.probe_episodes == (1 if budget == "smoke" else 24)
         assert [c.name for c in grid.configurations] == [*FIXED, "phased"]
         assert len(grid.runs) == 6 * len(seeds)
         for r in grid.runs:

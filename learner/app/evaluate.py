@@ -18,6 +18,7 @@ from nets.normalizer import RunningNormalizer
 from learner.app.checkpoint import CheckpointError, load_latest_checkpoint
 from learner.app.config import HOSTING_FIELDS, ConfigError, NetworkConfig, TrainConfig, differing_fields
 from learner.app.files import write_json_atomic
+from learner.app.stats import mean_ci
 from motions.errors import MotionError
 from motions.pose_error import PoseErrorMetric
 from motions.rotations import heading_angle
@@ -153,7 +154,8 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
     ``disc_reward`` (mean per-step style reward of the discriminator, None without one); ``pose_error`` and
     its ``_position`` / ``_rotation`` / ``_joint`` parts (mean over the states after each control step of
     the nearest-reference pose error of ``motions.pose_error``); ``task_completion`` with
-    ``targets_per_episode`` and ``no_fall_share`` (also flattened to top-level keys); ``fall_rate`` (share
+    ``targets_per_episode`` and ``no_fall_share`` (also flattened to top-level keys, beside
+    ``targets_per_episode_ci95``, the half-width of its 95 % t interval over the episodes); ``fall_rate`` (share
     of episodes that terminated, numerically unstable ones also counted in ``unstable_episodes``);
     ``episode_length_mean`` (control steps), ``episode_return_mean`` (summed r_task), ``task_reward_mean``,
     ``steps``, ``episodes``, ``seed`` and ``deterministic`` (mean action, else sampled with a generator
@@ -243,6 +245,7 @@ def evaluate_policy(actor_critic: ActorCritic, env: HumanoidEnv | EnvConfig, *,
         "pose_error_joint": mean("joint"),
         "task_completion": {"targets_per_episode": targets_per_episode, "no_fall_share": no_fall_share},
         "targets_per_episode": targets_per_episode,
+        "targets_per_episode_ci95": mean_ci(targets)[1],
         "no_fall_share": no_fall_share,
         "fall_rate": fall_rate,
         "unstable_episodes": unstable_eps,
@@ -325,9 +328,10 @@ def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0,
                     directions: Sequence[str] | None = None) -> dict[str, dict[str, Any]]:
     """Targets per episode when every target lies ahead, to the side (left and right, half the episodes
     each) or behind at 2-3 m: whether the policy steers or only walks where its clips walk. Deterministic
-    policy, ``episodes`` per direction, the run's own env otherwise; no pose error. Each direction's
-    ``episode_paths`` are its episodes' (see :func:`evaluate_policy`). ``directions``: some of
-    PROBE_SECTORS' names only (None: all)."""
+    policy, ``episodes`` per direction, the run's own env otherwise; no pose error. Each direction has
+    ``targets_per_episode`` with ``targets_per_episode_ci95`` (95 % t half-width over its episodes: 6
+    episodes leave about +-0.4), ``fall_rate``, ``episodes`` and its ``episode_paths`` (see
+    :func:`evaluate_policy`). ``directions``: some of PROBE_SECTORS' names only (None: all)."""
     out = {}
     for direction, sectors in PROBE_SECTORS.items():
         if directions is not None and direction not in directions:
@@ -344,8 +348,9 @@ def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0,
             reached.append(r["targets_per_episode"] * n)
             falls.append(r["fall_rate"] * n)
             paths += r["episode_paths"]
-        out[direction] = {"targets_per_episode": sum(reached) / episodes, "fall_rate": sum(falls) / episodes,
-                          "episodes": episodes, "episode_paths": paths}
+        out[direction] = {"targets_per_episode": sum(reached) / episodes,
+                          "targets_per_episode_ci95": mean_ci([p["targets_reached"] for p in paths])[1],
+                          "fall_rate": sum(falls) / episodes, "episodes": episodes, "episode_paths": paths}
     return out
 
 

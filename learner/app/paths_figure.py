@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from learner.app.figure_files import pyplot, save_png
 from learner.app.files import write_atomic
 
 #: How a target of an episode ended: reached (counted), replaced unreached by the timeout, or still open
@@ -105,10 +106,7 @@ def draw_paths(groups: Sequence[tuple[str | None, Sequence[Mapping[str, Any]]]],
     episode (m, world x right, y up): the root path from its start (dot), the targets as circles of the
     reach ``radius`` numbered in order, reached ones green, replaced ones red, the open one hollow, a fall
     as a red x at the path's end. Returns ``out_png``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     groups = [(label, list(episodes)) for label, episodes in groups if episodes]
     ncols = max(1, min(int(columns), max((len(e) for _, e in groups), default=1)))
@@ -133,7 +131,7 @@ def draw_paths(groups: Sequence[tuple[str | None, Sequence[Mapping[str, Any]]]],
         fig.tight_layout()
         out_png = Path(out_png)
         out_png.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(out_png, lambda f: fig.savefig(f, format="png", dpi=90))
+        save_png(fig, out_png, dpi=90)
     finally:
         plt.close(fig)
     return out_png

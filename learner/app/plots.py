@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
-from learner.app.files import write_atomic
+from learner.app.figure_files import pyplot, save_png
 
 #: Panels: (title, [(metric key, label)], right-axis series or None).
 PANELS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[tuple[str, str], ...]], ...] = (
@@ -84,10 +84,7 @@ def plot_curves(metrics_path: Path, out_png: Path, total_steps: int | None = Non
     ``transition_end * total_steps`` (default: ``run.iterations`` of a config.json beside the metrics
     file, else the last logged step + 1). An empty metrics file gives empty panels.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     metrics_path, out_png = Path(metrics_path), Path(out_png)
     records = read_metrics_records(metrics_path)
@@ -134,7 +131,7 @@ def plot_curves(metrics_path: Path, out_png: Path, total_steps: int | None = Non
         fig.suptitle(subtitle, fontsize=9)
         fig.tight_layout()
         out_png.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(out_png, lambda f: fig.savefig(f, format="png", dpi=100))
+        save_png(fig, out_png, dpi=100)
     finally:
         plt.close(fig)
     return out_png

@@ -9,27 +9,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from learner.app.experiments.grid import Grid
-from learner.app.experiments.report import mean_ci, metric_of
-from learner.app.files import write_atomic
+from learner.app.experiments.report import metric_of
+from learner.app.figure_files import pyplot, save_png
+from learner.app.stats import mean_ci
 from motions.pose_error import JOINT_WEIGHT, POSITION_WEIGHT, ROTATION_WEIGHT
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> Path:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    write_atomic(path, buf.getvalue())
-    return path
 
 
 def _curve(rows: Sequence[Mapping[str, Any]], key: str, points: int = 200) -> tuple[np.ndarray, np.ndarray]:
@@ -64,7 +47,7 @@ def _phase_lines(ax, grid: Grid) -> None:
 def figure1(grid: Grid, results: Mapping[str, Mapping[str, Any]], curves: Mapping[str, Sequence[Mapping]],
             path: Path) -> Path:
     """The seed paper's Figure 1 for this grid (means over the finished seeds; bars with 95 % CIs)."""
-    plt = _pyplot()
+    plt = pyplot()
     names = [c.name for c in grid.configurations]
     fig, axes = plt.subplots(1, 3, figsize=(17, 4.8))
     ax = axes[0]
@@ -112,7 +95,7 @@ def figure1(grid: Grid, results: Mapping[str, Mapping[str, Any]], curves: Mappin
                  fontsize=7, va="top")
     fig.suptitle(f"{grid.name}, budget {grid.budget}: {len(results)} of {len(grid.runs)} runs", fontsize=11)
     fig.tight_layout()
-    out = _save(fig, path)
+    out = save_png(fig, path, dpi=110)
     plt.close(fig)
     return out
 
@@ -124,7 +107,7 @@ def _err(stats: Sequence[tuple[float, float, int]]) -> list[float]:
 def weights_figure(grid: Grid, curves: Mapping[str, Sequence[Mapping]], path: Path) -> Path:
     """Per configuration (one panel each, every motion and seed in it): the applied task weight (solid)
     and the weight the balancer's schedule computed (dashed), over training progress."""
-    plt = _pyplot()
+    plt = pyplot()
     configs = list(grid.configurations)
     cols = min(3, len(configs))
     rows = math.ceil(len(configs) / cols)
@@ -151,6 +134,6 @@ def weights_figure(grid: Grid, curves: Mapping[str, Sequence[Mapping]], path: Pa
     fig.suptitle("task weight applied (solid) and scheduled by the balancer (dashed); style weight = 1 - task",
                  fontsize=10)
     fig.tight_layout()
-    out = _save(fig, path)
+    out = save_png(fig, path, dpi=110)
     plt.close(fig)
     return out

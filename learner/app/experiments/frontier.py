@@ -8,9 +8,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from learner.app.experiments.figures import _pyplot, _save
 from learner.app.experiments.grid import Grid
-from learner.app.experiments.report import _fmt, mean_ci, metric_of
+from learner.app.experiments.report import format_stat, metric_of
+from learner.app.figure_files import pyplot, save_png
+from learner.app.stats import mean_ci
 
 POSE = ("eval", "pose_error")
 TARGETS = ("eval", "targets_per_episode")
@@ -187,10 +188,10 @@ def frontier_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]],
             else:
                 weight = p.schedule + (f" (applied mean {p.applied_task_weight:.2f})"
                                        if p.applied_task_weight is not None else "")
-            row = (f"| {p.configuration} | {weight} | {p.targets[2]} | {_fmt(p.targets[0], p.targets[1], 2)} | "
-                   f"{_fmt(p.pose[0], p.pose[1])} | {_fmt(p.fall_rate[0], p.fall_rate[1], 2)} |")
+            row = (f"| {p.configuration} | {weight} | {p.targets[2]} | {format_stat(p.targets[0], p.targets[1], 2)} | "
+                   f"{format_stat(p.pose[0], p.pose[1])} | {format_stat(p.fall_rate[0], p.fall_rate[1], 2)} |")
             if probe:
-                row += " " + " / ".join(_fmt(p.probe[d][0], digits=2) if d in p.probe else "-"
+                row += " " + " / ".join(format_stat(p.probe[d][0], digits=2) if d in p.probe else "-"
                                         for d in PROBE_DIRECTIONS) + " |"
             lines.append(row)
         balancers = [p for p in points if not p.fixed]
@@ -204,7 +205,7 @@ def frontier_figure(grid: Grid, results: Mapping[str, Mapping[str, Any]], path: 
     """``frontier.png``: per motion, pose error (x) against targets per episode (y), a small marker per
     run and per configuration its mean with 95 % intervals on both axes, the fixed-weight means joined in
     task-weight order and the balancers drawn apart."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(grid.motions), figsize=(7.5 * len(grid.motions), 5.6), squeeze=False)
     cmap = plt.get_cmap("viridis")
     for ax, motion in zip(axes.flat, grid.motions):
@@ -243,7 +244,7 @@ def frontier_figure(grid: Grid, results: Mapping[str, Mapping[str, Any]], path: 
     fig.suptitle(f"{grid.name}, budget {grid.budget}: the task/imitation frontier ({len(results)} of "
                  f"{len(grid.runs)} runs; better is up and to the left)", fontsize=11)
     fig.tight_layout()
-    out = _save(fig, path)
+    out = save_png(fig, path, dpi=110)
     plt.close(fig)
     return out
 

@@ -9,11 +9,7 @@ import math
 from typing import Any, Mapping, Sequence
 
 from learner.app.experiments.grid import Grid
-
-#: Two-sided 95 % Student t quantiles for 1 .. 30 degrees of freedom (beyond: 1.96).
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-         2.045, 2.042)
+from learner.app.stats import mean_ci, welch_difference
 
 #: (column, label, where in a run's result it is read).
 METRICS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
@@ -33,45 +29,6 @@ METRICS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("env_steps", "env steps", ("training", "env_steps")),
     ("train_seconds", "training seconds", ("training", "train_seconds")),
 )
-
-
-def t975(df: float) -> float:
-    if df < 1:
-        return math.nan
-    if df >= len(_T975):
-        return 1.96
-    lo = int(math.floor(df))
-    hi = min(lo + 1, len(_T975))
-    frac = df - lo
-    return _T975[lo - 1] + frac * (_T975[hi - 1] - _T975[lo - 1])
-
-
-def mean_ci(values: Sequence[float]) -> tuple[float, float, int]:
-    """(mean, half-width of the 95 % t interval, n); the half-width is NaN for fewer than 2 values."""
-    xs = [float(v) for v in values if v is not None and math.isfinite(float(v))]
-    n = len(xs)
-    if n == 0:
-        return math.nan, math.nan, 0
-    m = sum(xs) / n
-    if n < 2:
-        return m, math.nan, n
-    var = sum((x - m) ** 2 for x in xs) / (n - 1)
-    return m, t975(n - 1) * math.sqrt(var / n), n
-
-
-def welch_difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
-    """mean(a) - mean(b) and the half-width of its 95 % Welch interval (NaN with < 2 values a side)."""
-    ma, _, na = mean_ci(a)
-    mb, _, nb = mean_ci(b)
-    if na < 2 or nb < 2:
-        return ma - mb, math.nan
-    va = sum((x - ma) ** 2 for x in a) / (na - 1) / na
-    vb = sum((x - mb) ** 2 for x in b) / (nb - 1) / nb
-    se2 = va + vb
-    if se2 == 0:
-        return ma - mb, 0.0
-    df = se2 ** 2 / (va ** 2 / (na - 1) + vb ** 2 / (nb - 1))
-    return ma - mb, t975(df) * math.sqrt(se2)
 
 
 def metric_of(result: Mapping[str, Any], where: tuple[str, ...]) -> float | None:
@@ -124,7 +81,8 @@ def _session_lines(meta: Mapping[str, Any]) -> list[str]:
             f"`experiment.json` lists the calls)"]
 
 
-def _fmt(m: float | None, ci: float = math.nan, digits: int = 3) -> str:
+def format_stat(m: float | None, ci: float = math.nan, digits: int = 3) -> str:
+    """``m`` (and ``± ci`` when finite) to ``digits`` decimals; "-" for a missing or non-finite mean."""
     if m is None or not math.isfinite(m):
         return "-"
     text = f"{m:.{digits}f}"
@@ -219,15 +177,15 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
             "disc agent acc, last 10 % | paper disc reward |")
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
-        parts = " / ".join(_fmt(r[k]) for k in ("pose_error_position", "pose_error_rotation", "pose_error_joint"))
+        parts = " / ".join(format_stat(r[k]) for k in ("pose_error_position", "pose_error_rotation", "pose_error_joint"))
         lines.append(f"| {r['configuration']} | {r['motion']} | {r['seeds_done']}/{r['seeds_planned']} | "
-                     f"{_fmt(r['disc_reward'], r['disc_reward_ci95'])} | {_fmt(r['judge_reward'], r['judge_reward_ci95'])} | "
-                     f"{_fmt(r['judge_agent_acc'], r['judge_agent_acc_ci95'])} | {_fmt(r['pose_error'], r['pose_error_ci95'])} | "
-                     f"{parts} | {_fmt(r['targets_per_episode'], r['targets_per_episode_ci95'], 2)} | "
-                     f"{_fmt(r['no_fall_share'], r['no_fall_share_ci95'], 2)} | "
-                     f"{_fmt(r['forward_speed'], r['forward_speed_ci95'], 2)} | "
-                     f"{_fmt(r['disc_agent_acc_last10'], r['disc_agent_acc_last10_ci95'])} | "
-                     f"{_fmt(r['paper_disc_reward'], digits=2)} |")
+                     f"{format_stat(r['disc_reward'], r['disc_reward_ci95'])} | {format_stat(r['judge_reward'], r['judge_reward_ci95'])} | "
+                     f"{format_stat(r['judge_agent_acc'], r['judge_agent_acc_ci95'])} | {format_stat(r['pose_error'], r['pose_error_ci95'])} | "
+                     f"{parts} | {format_stat(r['targets_per_episode'], r['targets_per_episode_ci95'], 2)} | "
+                     f"{format_stat(r['no_fall_share'], r['no_fall_share_ci95'], 2)} | "
+                     f"{format_stat(r['forward_speed'], r['forward_speed_ci95'], 2)} | "
+                     f"{format_stat(r['disc_agent_acc_last10'], r['disc_agent_acc_last10_ci95'])} | "
+                     f"{format_stat(r['paper_disc_reward'], digits=2)} |")
     if identical:
         lines += ["", "Step for step the same training (on every seed both have finished, the applied weights, "
                       "losses and rewards equal at every learner step, though the configs differ):"]
@@ -259,8 +217,8 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
         sched = (f"{w.get('w_task_scheduled'):.3f} / {w.get('w_style_scheduled'):.3f}"
                  if w.get("w_task_scheduled") is not None else "-")
         lines.append(f"| {spec.name} | {t['env_steps']:,} | {t['train_seconds']:.0f} | {t['env_steps_per_s'] or 0:.0f} | "
-                     f"{_fmt(e.get('disc_reward'))} | {_fmt(judge_reward)} | {_fmt(e.get('pose_error'))} | "
-                     f"{_fmt(e.get('targets_per_episode'), digits=2)} | {_fmt(e.get('fall_rate'), digits=2)} | "
+                     f"{format_stat(e.get('disc_reward'))} | {format_stat(judge_reward)} | {format_stat(e.get('pose_error'))} | "
+                     f"{format_stat(e.get('targets_per_episode'), digits=2)} | {format_stat(e.get('fall_rate'), digits=2)} | "
                      f"{w.get('w_task'):.3f} / {w.get('w_style'):.3f}; {sched} |")
     if judge:
         lines += ["", "## The judge", ""]
