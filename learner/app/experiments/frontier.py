@@ -182,7 +182,7 @@ def frontier_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]],
         head = ("| configuration | task weight | runs | targets per episode | pose error | fall rate |"
                 + (" probe ahead / side / behind |" if probe else ""))
         lines += [head, "|" + "---|" * (head.count("|") - 1)]
-        for p in points:
+        for i, p in enumerate(points):
             if p.fixed:
                 weight = f"{p.task_weight:.2f}"
             else:
@@ -214,7 +214,7 @@ def frontier_figure(grid: Grid, results: Mapping[str, Mapping[str, Any]], path: 
         if len(fixed) > 1:
             ax.plot([p.pose[0] for p in fixed], [p.targets[0] for p in fixed], color="0.6", linestyle="--",
                     linewidth=1, zorder=1, label="fixed weights, in task-weight order")
-        for p in points:
+        for i, p in enumerate(points):
             if p.fixed:
                 color, marker, size, z = cmap(0.1 + 0.8 * p.task_weight), "o", 7, 3
                 label = f"{p.configuration} (task {p.task_weight:.2f} / style {1 - p.task_weight:.2f})"
@@ -230,7 +230,10 @@ def frontier_figure(grid: Grid, results: Mapping[str, Mapping[str, Any]], path: 
                         color=color, markersize=size, capsize=3, elinewidth=1.2, zorder=z, label=label,
                         markeredgecolor="k" if not p.fixed else color)
             ax.annotate(p.configuration, (p.pose[0], p.targets[0]), textcoords="offset points",
-                        xytext=(6, 6) if p.fixed else (-8, 9), ha="left" if p.fixed else "right", fontsize=8,
+                        # neighbours in task-weight order alternate above and below, so close means
+                        # do not print their names over each other
+                        xytext=((6, 6) if i % 2 == 0 else (6, -14)) if p.fixed else (-8, 9),
+                        ha="left" if p.fixed else "right", fontsize=8,
                         fontweight="normal" if p.fixed else "bold", color="k", zorder=5,
                         bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75})
         ax.set_xlabel("pose error against the nearest clip frame (lower is better, \u2190)")
