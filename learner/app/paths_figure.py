@@ -150,7 +150,8 @@ def write_eval_paths(out: Path, episodes: Sequence[Mapping[str, Any]], *, run_na
                         f"{len(episodes)} evaluation episodes", radius=radius)]
     if probe:
         n = max(len(e) for e in probe.values())
-        drawn.append(draw_paths(list(probe.items()), files["probe_figure"], radius=radius, columns=max(COLUMNS, min(n, 8)),
+        drawn.append(draw_paths(list(probe.items()), files["probe_figure"], radius=radius,
+                                columns=max(COLUMNS, min(n, 8)),
                                 title=f"{run_name}, step {step}: direction probe, {n} episodes a direction, "
                                       f"every target ahead / to the side / behind"))
     else:

@@ -182,14 +182,15 @@ def frontier_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]],
         head = ("| configuration | task weight | runs | targets per episode | pose error | fall rate |"
                 + (" probe ahead / side / behind |" if probe else ""))
         lines += [head, "|" + "---|" * (head.count("|") - 1)]
-        for i, p in enumerate(points):
+        for p in points:
             if p.fixed:
                 weight = f"{p.task_weight:.2f}"
             else:
                 weight = p.schedule + (f" (applied mean {p.applied_task_weight:.2f})"
                                        if p.applied_task_weight is not None else "")
-            row = (f"| {p.configuration} | {weight} | {p.targets[2]} | {format_stat(p.targets[0], p.targets[1], 2)} | "
-                   f"{format_stat(p.pose[0], p.pose[1])} | {format_stat(p.fall_rate[0], p.fall_rate[1], 2)} |")
+            row = (f"| {p.configuration} | {weight} | {p.targets[2]} | "
+                   f"{format_stat(p.targets[0], p.targets[1], 2)} | {format_stat(p.pose[0], p.pose[1])} | "
+                   f"{format_stat(p.fall_rate[0], p.fall_rate[1], 2)} |")
             if probe:
                 row += " " + " / ".join(format_stat(p.probe[d][0], digits=2) if d in p.probe else "-"
                                         for d in PROBE_DIRECTIONS) + " |"

@@ -177,14 +177,13 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
             "disc agent acc, last 10 % | paper disc reward |")
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
-        parts = " / ".join(format_stat(r[k]) for k in ("pose_error_position", "pose_error_rotation", "pose_error_joint"))
+        parts = " / ".join(format_stat(r[k])
+                           for k in ("pose_error_position", "pose_error_rotation", "pose_error_joint"))
+        stat = lambda key, digits=3: format_stat(r[key], r[f"{key}_ci95"], digits)  # noqa: E731
         lines.append(f"| {r['configuration']} | {r['motion']} | {r['seeds_done']}/{r['seeds_planned']} | "
-                     f"{format_stat(r['disc_reward'], r['disc_reward_ci95'])} | {format_stat(r['judge_reward'], r['judge_reward_ci95'])} | "
-                     f"{format_stat(r['judge_agent_acc'], r['judge_agent_acc_ci95'])} | {format_stat(r['pose_error'], r['pose_error_ci95'])} | "
-                     f"{parts} | {format_stat(r['targets_per_episode'], r['targets_per_episode_ci95'], 2)} | "
-                     f"{format_stat(r['no_fall_share'], r['no_fall_share_ci95'], 2)} | "
-                     f"{format_stat(r['forward_speed'], r['forward_speed_ci95'], 2)} | "
-                     f"{format_stat(r['disc_agent_acc_last10'], r['disc_agent_acc_last10_ci95'])} | "
+                     f"{stat('disc_reward')} | {stat('judge_reward')} | {stat('judge_agent_acc')} | "
+                     f"{stat('pose_error')} | {parts} | {stat('targets_per_episode', 2)} | "
+                     f"{stat('no_fall_share', 2)} | {stat('forward_speed', 2)} | {stat('disc_agent_acc_last10')} | "
                      f"{format_stat(r['paper_disc_reward'], digits=2)} |")
     if identical:
         lines += ["", "Step for step the same training (on every seed both have finished, the applied weights, "
@@ -216,9 +215,11 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
         judge_reward = (r.get("judge") or {}).get("reward")
         sched = (f"{w.get('w_task_scheduled'):.3f} / {w.get('w_style_scheduled'):.3f}"
                  if w.get("w_task_scheduled") is not None else "-")
-        lines.append(f"| {spec.name} | {t['env_steps']:,} | {t['train_seconds']:.0f} | {t['env_steps_per_s'] or 0:.0f} | "
-                     f"{format_stat(e.get('disc_reward'))} | {format_stat(judge_reward)} | {format_stat(e.get('pose_error'))} | "
-                     f"{format_stat(e.get('targets_per_episode'), digits=2)} | {format_stat(e.get('fall_rate'), digits=2)} | "
+        lines.append(f"| {spec.name} | {t['env_steps']:,} | {t['train_seconds']:.0f} | "
+                     f"{t['env_steps_per_s'] or 0:.0f} | {format_stat(e.get('disc_reward'))} | "
+                     f"{format_stat(judge_reward)} | {format_stat(e.get('pose_error'))} | "
+                     f"{format_stat(e.get('targets_per_episode'), digits=2)} | "
+                     f"{format_stat(e.get('fall_rate'), digits=2)} | "
                      f"{w.get('w_task'):.3f} / {w.get('w_style'):.3f}; {sched} |")
     if judge:
         lines += ["", "## The judge", ""]
