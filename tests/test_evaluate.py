@@ -1,6 +1,11 @@
 """Pose error (motions/pose_error.py) and evaluation of policies and run folders (learner/app/evaluate.py)."""
 import json
 import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -344,6 +349,27 @@ def test_eval_keeps_every_target_unless_told_to_use_the_training_timeout(tmp_pat
     written = json.loads((tmp_path / "eval.json").read_text())
     assert written["target_timeout_seconds"] == 0.1 and "with_training_timeout" not in written
     assert "replaced" in statuses(read_paths_data(tmp_path / "eval_paths.json.gz")["episodes"])
+
+
+def test_render_keeps_every_target_unless_told_to_use_the_training_timeout(tmp_path):
+    """render scores like eval: a run's training timeout replaces targets only with --training-timeout."""
+    config = _write_run(tmp_path, episode_seconds=1.0)
+    config.env = config.env.replace(task_form="location", target_timeout_seconds=0.1, target_distance=(20.0, 30.0))
+    config.validate().save(tmp_path / "config.json")
+    _save_untrained(tmp_path, config, HumanoidEnv(config.env))
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+
+    def render(*flags):
+        proc = subprocess.run([str(Path(sys.executable).parent / "phased-amp"), "render", "--run", str(tmp_path),
+                               "--out", str(tmp_path / "v.gif"), "--seconds", "0.5", "--width", "32",
+                               "--height", "32", "--fps", "10", "--from-default-pose", *flags],
+                              capture_output=True, text=True, timeout=300, env=env)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return proc.stdout
+
+    assert "replaced" not in render()
+    assert re.search(r", [1-9]\d* replaced unreached", render("--training-timeout"))
 
 
 def _save_untrained(tmp_path, config, env):

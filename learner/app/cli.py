@@ -232,12 +232,14 @@ def _cmd_render(args: argparse.Namespace) -> int:
         check_render_args(args.seed, Path(args.out))
         result = render_run(Path(args.run), Path(args.out), seconds=args.seconds, seed=args.seed,
                             from_default_pose=args.from_default_pose, width=args.width, height=args.height,
-                            fps=args.fps, reference=not args.no_reference)
+                            fps=args.fps, reference=not args.no_reference,
+                            target_timeout=None if args.training_timeout else 0.0)
     except (CheckpointError, ConfigError, ValueError) as exc:
         print(f"phased-amp render: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {result['out']}: {result['frames']} frames, {result['seconds']:.1f} s simulated"
           f", {result['targets_reached']} targets reached"
+          f"{', ' + str(result['targets_replaced']) + ' replaced unreached' if result['targets_replaced'] else ''}"
           f"{', the character fell' if result['fell'] else ''} ({result['checkpoint']}, MUJOCO_GL={result['backend']})")
     return 0
 
@@ -253,7 +255,8 @@ def _cmd_play(args: argparse.Namespace) -> int:
         if args.seconds is not None:
             check_seconds(args.seconds)
         check_viewer_environment()  # before anything imports mujoco
-        result = play_run(Path(args.run), seconds=args.seconds, seed=args.seed)
+        result = play_run(Path(args.run), seconds=args.seconds, seed=args.seed,
+                          target_timeout=None if args.training_timeout else 0.0)
     except (CheckpointError, ConfigError) as exc:
         print(f"phased-amp play: {exc}", file=sys.stderr)
         return 2
@@ -377,6 +380,12 @@ def _cmd_ray_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_training_timeout(p: argparse.ArgumentParser, more: str = "") -> None:
+    p.add_argument("--training-timeout", action="store_true",
+                   help="replace unreached targets after the run's env.target_timeout_seconds, as in its "
+                        f"training (default: every target stays until it is reached){more}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="phased-amp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -411,6 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=360)
     p.add_argument("--fps", type=int, default=30, help="frames per second (at most the control rate, 30)")
     p.add_argument("--no-reference", action="store_true", help="leave the reference clip out of the picture")
+    _add_training_timeout(p)
     p.set_defaults(func=_cmd_render)
 
     p = sub.add_parser("play", help="watch a run's policy live in MuJoCo's viewer (needs a display); the "
@@ -419,6 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=None, help="close the viewer after this many wall seconds "
                                                                "(default: when its window is closed)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode's start and targets")
+    _add_training_timeout(p)
     p.set_defaults(func=_cmd_play)
 
     p = sub.add_parser("export", help="write a run's policy (no training state) to a small folder eval/render read")
@@ -516,10 +527,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--directions", type=int, default=0, metavar="N",
                    help="also probe steering: N episodes each with every target ahead, to the side and behind "
                         "at 2-3 m (eval.json's direction_probe; default 0 = no probe)")
-    p.add_argument("--training-timeout", action="store_true",
-                   help="replace unreached targets after the run's env.target_timeout_seconds, as in its "
-                        "training (default: every target stays until it is reached; a run trained with a "
-                        "timeout also reports its figure with it, eval.json's with_training_timeout)")
+    _add_training_timeout(p, " (a run trained with a timeout also reports its figure with it, eval.json's "
+                             "with_training_timeout)")
     p.add_argument("--no-paths", action="store_true",
                    help="skip the top-down figure of the episodes' paths and targets (RUN/eval_paths.png, "
                         "with --directions also RUN/eval_probe_paths.png) and its data (RUN/eval_paths.json.gz)")

@@ -73,18 +73,22 @@ def _glfw_error(glfw) -> str:
     return text or f"GLFW error {code}"
 
 
-def play_run(run_dir: Path, *, seconds: float | None = None, seed: int = 0, out: TextIO = sys.stdout) -> dict:
+def play_run(run_dir: Path, *, seconds: float | None = None, seed: int = 0, out: TextIO = sys.stdout,
+             target_timeout: float | None = 0.0) -> dict:
     """Show the run's latest checkpoint acting (deterministic actions, one control step per
     ``1 / control_hz`` wall seconds) in MuJoCo's viewer until the window closes or ``seconds`` wall seconds
     pass; the first episode starts from ``seed``, the next ones from the env's generator. Keys: KEYS_HELP.
+    ``target_timeout`` as in :func:`~learner.app.evaluate.evaluate_run` (0: a target stays until reached).
     Returns what was played (wall seconds, control steps, episodes, targets reached)."""
     import mujoco
     import mujoco.viewer
 
-    from learner.app.evaluate import load_run
+    from learner.app.evaluate import load_run, with_target_timeout
     from learner.app.policy_playback import PolicyPlayback
 
-    run = load_run(Path(run_dir))
+    trained = load_run(Path(run_dir))
+    run = with_target_timeout(trained, trained.config.env.target_timeout_seconds if target_timeout is None
+                              else float(target_timeout))
     open_display()
     playback = PolicyPlayback(run)
     playback.reset(seed=int(seed))

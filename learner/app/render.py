@@ -8,7 +8,7 @@ import imageio.v3 as iio
 import mujoco
 import numpy as np
 
-from learner.app.evaluate import load_run
+from learner.app.evaluate import load_run, with_target_timeout
 from learner.app.files import write_atomic
 from learner.app.policy_playback import REFERENCE_OFFSET, PolicyPlayback, heading_and_left
 from motions.gl import current_gl_backend, say_gl_choice
@@ -19,12 +19,15 @@ CAMERA_AZIMUTH = 150.0
 
 
 def render_run(run_dir: Path, out: Path, *, seconds: float | None = None, seed: int = 0, from_default_pose: bool = False,
-               width: int = 480, height: int = 360, fps: int = 30, reference: bool = True) -> dict:
+               width: int = 480, height: int = 360, fps: int = 30, reference: bool = True,
+               target_timeout: float | None = 0.0) -> dict:
     """Roll out the run's latest checkpoint (deterministic actions) for ``seconds`` (None: the run's episode
     length; less if it falls) and write every ``control_hz / fps``-th frame to ``out`` (.mp4 or .gif). The
     reference clip plays beside the policy, turned to its heading, from the clip time the episode started
-    at; targets are drawn as in training, a new one where one is reached. Returns what was rendered
-    (frames, simulated seconds, fell, targets reached and replaced, the backend)."""
+    at; targets are drawn as in training, a new one where one is reached. ``target_timeout`` as in
+    :func:`~learner.app.evaluate.evaluate_run`: 0 keeps a target until it is reached, None replaces it
+    after the run's own ``env.target_timeout_seconds``. Returns what was rendered (frames, simulated
+    seconds, fell, targets reached and replaced, the backend)."""
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise ValueError(f"{out}: the video must end in {' or '.join(VIDEO_SUFFIXES)}")
@@ -32,7 +35,9 @@ def render_run(run_dir: Path, out: Path, *, seconds: float | None = None, seed: 
         raise ValueError("seconds must be > 0")
     if int(fps) < 1 or int(width) < 16 or int(height) < 16:
         raise ValueError("fps must be >= 1 and the frame at least 16 x 16 pixels")
-    run = load_run(Path(run_dir))
+    trained = load_run(Path(run_dir))
+    run = with_target_timeout(trained, trained.config.env.target_timeout_seconds if target_timeout is None
+                              else float(target_timeout))
     if seconds is None:
         seconds = run.config.env.episode_seconds
     playback = PolicyPlayback(run)
