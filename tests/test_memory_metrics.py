@@ -126,12 +126,23 @@ def _records(rss_by_step):
 def test_the_memory_report_tells_growth_after_the_from_step():
     report = memory_report([{"step": 1}] + _records([(0, 100.0), (100, 200.0), (150, 205.0), (200, 260.0)]))
     assert report["learner"] == {"peak_rss_mb": 270.0, "from_step": 100, "rss_mb_from": 200.0, "end_step": 200,
-                                 "rss_mb_end": 260.0, "rss_growth_mb": 60.0, "grew": True}
+                                 "rss_mb_end": 260.0, "rss_growth_mb": 60.0, "grew": True,
+                                 "measured": "first and last reading"}
     assert report["actor-0"]["grew"] is False and report["actor-0"]["rss_growth_mb"] == 0.0
     assert report["balancer"]["peak_rss_mb"] is None and report["balancer"]["grew"] is None  # no /proc there
     assert memory_report(_records([(0, 100.0), (50, 400.0)]))["learner"]["grew"] is None  # nothing after 100
     with pytest.raises(ValueError, match="no record carries memory figures"):
         memory_report([{"step": 0, "w_task": 0.5}])
+
+
+def test_a_long_report_takes_quarter_medians_so_one_high_last_reading_is_not_a_climb():
+    flat = [100.0, 103.0, 99.0, 101.0, 102.0, 98.0, 100.0, 101.0, 99.0, 102.0, 100.0, 108.0]  # +8 % at the end
+    report = memory_report(_records([(100 + 50 * i, v) for i, v in enumerate(flat)]))["learner"]
+    assert (report["rss_mb_from"], report["rss_mb_end"], report["grew"]) == (100.0, 102.0, False)
+    assert report["measured"] == "medians of the first and last 3 readings"
+    assert (report["from_step"], report["end_step"]) == (100, 650)
+    climb = [100.0 + 3 * i for i in range(12)]  # a steady leak, 33 % over the run
+    assert memory_report(_records([(100 + 50 * i, v) for i, v in enumerate(climb)]))["learner"]["grew"] is True
 
 
 def test_diagnose_memory_of_a_run_without_figures_is_one_line_exit_2(tmp_path, capsys):

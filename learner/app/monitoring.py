@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from pathlib import Path
 from typing import Any, Iterable, NamedTuple
 
@@ -243,12 +244,17 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
 #: A process "grew" when its resident memory at the end exceeds that at the report's first step by more than
 #: this share (allocators and caches move it by a few per cent without a leak).
 MEMORY_GROWTH_TOLERANCE = 0.05
+#: With at least this many readings from the first step on, the start and the end are the medians of the
+#: first and the last quarter of them: one reading taken beside a large allocation is not a climb.
+MEMORY_MEDIAN_READINGS = 8
 
 
 def memory_report(records: Iterable[dict[str, Any]], from_step: int = 100) -> dict[str, dict[str, Any]]:
     """Per process (``learner``, ``balancer``, ``actor-i``) of the records' memory figures (:data:`MEMORY_KEYS`):
     the peak resident memory of the run (the largest VmHWM recorded), the resident memory at the first record
-    at or after ``from_step`` and at the last, their difference, and whether it ``grew`` (by more than
+    at or after ``from_step`` and at the last (``rss_mb_from``, ``rss_mb_end``; with
+    :data:`MEMORY_MEDIAN_READINGS` or more readings, the medians of the first and last quarter of them,
+    ``measured`` says which), their difference, and whether it ``grew`` (by more than
     :data:`MEMORY_GROWTH_TOLERANCE`). A resumed run's records span two processes: its peaks are the larger
     of both. ValueError if no record carries the figures."""
     points: dict[str, list[tuple[int, float | None, float | None]]] = {}
@@ -269,13 +275,19 @@ def memory_report(records: Iterable[dict[str, Any]], from_step: int = 100) -> di
     for process, series in points.items():
         rss = [(step, value) for step, value, _ in series if value is not None]
         peaks = [value for _, _, value in series if value is not None]
-        start = next(((step, value) for step, value in rss if step >= from_step), None)
-        end = rss[-1] if rss else None
+        window = [(step, value) for step, value in rss if step >= from_step]
+        start, end = (window[0], window[-1]) if window else (None, rss[-1] if rss else None)
+        measured = "first and last reading"
+        if len(window) >= MEMORY_MEDIAN_READINGS:
+            quarter = len(window) // 4
+            start = (start[0], statistics.median(v for _, v in window[:quarter]))
+            end = (end[0], statistics.median(v for _, v in window[-quarter:]))
+            measured = f"medians of the first and last {quarter} readings"
         growth = end[1] - start[1] if start is not None and end[0] > start[0] else None
         report[process] = {"peak_rss_mb": max(peaks) if peaks else None,
                            "from_step": start[0] if start else None, "rss_mb_from": start[1] if start else None,
                            "end_step": end[0] if end else None, "rss_mb_end": end[1] if end else None,
-                           "rss_growth_mb": growth,
+                           "rss_growth_mb": growth, "measured": measured,
                            "grew": None if growth is None else growth > MEMORY_GROWTH_TOLERANCE * start[1]}
     return report
 
@@ -286,7 +298,8 @@ def format_memory_report(report: dict[str, dict[str, Any]], from_step: int) -> s
         return f"{value:10.1f}" if value is not None else f"{'-':>10}"
 
     lines = [f"{'process':<10} {'peak RSS':>10} {'RSS from':>10} {'RSS end':>10} {'change':>10}  (MB; from the "
-             f"first record at step >= {from_step} to the last)"]
+             f"records at step >= {from_step}: the first to the last, or from {MEMORY_MEDIAN_READINGS} records "
+             "on, the medians of the first and last quarter)"]
     grew, unmeasured = [], []
     for process, f in report.items():
         span = f"steps {f['from_step']}..{f['end_step']}" if f["rss_growth_mb"] is not None else "no span"
