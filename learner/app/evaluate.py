@@ -354,9 +354,10 @@ def direction_probe(run: RunArtifacts, episodes: int = 6, seed: int = 0,
     return out
 
 
-def with_target_timeout(run: RunArtifacts, seconds: float) -> RunArtifacts:
-    """``run`` with its env (and config) replacing an unreached target after ``seconds`` (0: never)."""
-    if seconds == run.config.env.target_timeout_seconds:
+def with_target_timeout(run: RunArtifacts, seconds: float | None) -> RunArtifacts:
+    """``run`` with its env (and config) replacing an unreached target after ``seconds`` (0: never; None:
+    the run's own ``env.target_timeout_seconds``, ``run`` itself)."""
+    if seconds is None or seconds == run.config.env.target_timeout_seconds:
         return run
     env_config = dataclasses.replace(run.config.env, target_timeout_seconds=float(seconds))
     return dataclasses.replace(run, config=dataclasses.replace(run.config, env=env_config),
@@ -382,8 +383,8 @@ def evaluate_run(run_dir: Path, episodes: int = 20, seed: int = 0, deterministic
     Raises CheckpointError naming the file for a missing / invalid config.json or checkpoint.
     """
     trained = load_run(Path(run_dir))
-    timeout = trained.config.env.target_timeout_seconds if target_timeout is None else float(target_timeout)
-    run = with_target_timeout(trained, timeout)
+    run = with_target_timeout(trained, target_timeout)
+    timeout = run.config.env.target_timeout_seconds
     result = evaluate_policy(run.actor_critic, run.env, obs_norm=run.obs_norm, discriminator=run.discriminator,
                              amp_norm=run.amp_norm, style_form=run.config.amp.form, episodes=episodes,
                              seed=seed, deterministic=deterministic)

@@ -86,9 +86,7 @@ def play_run(run_dir: Path, *, seconds: float | None = None, seed: int = 0, out:
     from learner.app.evaluate import load_run, with_target_timeout
     from learner.app.policy_playback import PolicyPlayback
 
-    trained = load_run(Path(run_dir))
-    run = with_target_timeout(trained, trained.config.env.target_timeout_seconds if target_timeout is None
-                              else float(target_timeout))
+    run = with_target_timeout(load_run(Path(run_dir)), target_timeout)
     open_display()
     playback = PolicyPlayback(run)
     playback.reset(seed=int(seed))

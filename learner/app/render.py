@@ -35,9 +35,7 @@ def render_run(run_dir: Path, out: Path, *, seconds: float | None = None, seed: 
         raise ValueError("seconds must be > 0")
     if int(fps) < 1 or int(width) < 16 or int(height) < 16:
         raise ValueError("fps must be >= 1 and the frame at least 16 x 16 pixels")
-    trained = load_run(Path(run_dir))
-    run = with_target_timeout(trained, trained.config.env.target_timeout_seconds if target_timeout is None
-                              else float(target_timeout))
+    run = with_target_timeout(load_run(Path(run_dir)), target_timeout)
     if seconds is None:
         seconds = run.config.env.episode_seconds
     playback = PolicyPlayback(run)
