@@ -1,7 +1,6 @@
 """Pose error (motions/pose_error.py) and evaluation of policies and run folders (learner/app/evaluate.py)."""
 import json
 import math
-import os
 import re
 import subprocess
 import sys
@@ -26,6 +25,7 @@ from motions.pose_error import PoseErrorMetric, quat_angle
 from learner.ppo import PPO
 from motions import load_clip, load_model
 from motions.rotations import quat_from_axis_angle, quat_mul, yaw_quat
+from offscreen import headless_env
 
 SMALL_NET = NetworkConfig(policy_hidden=(32, 32), disc_hidden=(32, 32))
 
@@ -357,8 +357,7 @@ def test_render_keeps_every_target_unless_told_to_use_the_training_timeout(tmp_p
     config.env = config.env.replace(task_form="location", target_timeout_seconds=0.1, target_distance=(20.0, 30.0))
     config.validate().save(tmp_path / "config.json")
     _save_untrained(tmp_path, config, HumanoidEnv(config.env))
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    env = headless_env()
 
     def render(*flags):
         proc = subprocess.run([str(Path(sys.executable).parent / "phased-amp"), "render", "--run", str(tmp_path),

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from motions import gl
+from offscreen import headless_env
 
 ROOT = Path(__file__).resolve().parents[1]
 CHOSE = "MuJoCo renders offscreen with MUJOCO_GL="
@@ -28,8 +29,7 @@ NO_EGL_DRIVER = {"__EGL_VENDOR_LIBRARY_FILENAMES": "/nonexistent/egl_vendor.json
 
 def _python(code: str, **env_vars: str) -> subprocess.CompletedProcess:
     """Run ``code`` in a fresh interpreter with no display and no GL variable, plus ``env_vars``."""
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    env = headless_env()
     env.update(PYTHONPATH=str(ROOT), **env_vars)
     return subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=120)

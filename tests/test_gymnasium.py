@@ -18,6 +18,7 @@ from actors.env_config import EnvConfig
 from actors.gym_registration import ENV_ID
 from actors.vec_env import VecHumanoidEnv
 from motions import MotionError
+from offscreen import headless_env
 
 ROOT = Path(__file__).resolve().parents[1]
 NO_FALLS = dict(fall_height=0.0, fall_on_contact=False)
@@ -47,8 +48,7 @@ def test_check_env_renders_with_no_gl_variable_and_no_display():
             "check_env(env.unwrapped)\n"
             "env.reset(seed=0)\n"
             "print('frame', env.render().std() > 5)\n")
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    env = headless_env()
     env["PYTHONPATH"] = str(ROOT)
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -1,6 +1,5 @@
 """`phased-amp render` writes a valid, moving video of the shipped policy offscreen (no display), and
 `phased-amp export` writes a policy folder that eval and render read but resume refuses."""
-import os
 import re
 import subprocess
 import sys
@@ -10,6 +9,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from offscreen import headless_env
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 PRETRAINED = ROOT / "pretrained" / "walk"
@@ -17,8 +18,7 @@ PRETRAINED = ROOT / "pretrained" / "walk"
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
     """The command with no display and no GL variable set: it chooses the offscreen backend itself."""
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    env = headless_env()
     return subprocess.run([str(BIN / "phased-amp"), *args], capture_output=True, text=True, timeout=300, cwd=ROOT,
                           env=env)
 
@@ -119,8 +119,7 @@ print(json.dumps({"past": playback.past_targets, "first": list(first), "current"
 
 
 def test_a_render_shows_the_reached_target_beside_the_current_one_and_the_trail(tmp_path):
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    env = headless_env()
     proc = subprocess.run([sys.executable, "-c", _TWO_TARGETS_SCRIPT, str(PRETRAINED)], capture_output=True,
                           text=True, timeout=300, cwd=ROOT, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
