@@ -28,23 +28,30 @@ class BalancerClient:
 
     ``state``: a service ``state_dict()`` to start from (a checkpoint's). ``on_restart``: called after
     a restarted service is up, before it is told the journal (point the actors at it, rewrite
-    endpoints). ``restarts`` counts the restarts; ``handle`` is the current actor.
+    endpoints). ``restarts`` counts the restarts; ``handle`` is the current actor. ``wait=False``
+    returns as soon as the actor is created, so the caller can start other actors meanwhile; then
+    :meth:`wait_started` before the first call.
     """
 
     def __init__(self, config: BalancerConfig, name: str, namespace: str | None = None,
                  metrics_port: int | None = None, state: Mapping[str, Any] | None = None,
-                 on_restart: Callable[[], None] | None = None):
+                 on_restart: Callable[[], None] | None = None, wait: bool = True):
         self.name, self.namespace = name, namespace
         self._config, self._metrics_port = config, metrics_port
         self._state = state
         self._journal: list[tuple[str, Any]] = []  # calls since self._state was taken
         self._on_restart = on_restart
         self.restarts = 0
-        self.handle = self._start()
+        self.handle = self._start(wait=wait)
 
-    def _start(self, beside_caller: bool = True):
+    def _start(self, beside_caller: bool = True, wait: bool = True):
         return start_balancer(self._config, name=self.name, namespace=self.namespace,
-                              metrics_port=self._metrics_port, state=self._state, beside_caller=beside_caller)
+                              metrics_port=self._metrics_port, state=self._state, beside_caller=beside_caller,
+                              wait=wait)
+
+    def wait_started(self) -> None:
+        """Return once the service is up (its metrics port bound); Ray's RayActorError if it failed to start."""
+        ray.get(self.handle.ping.remote())
 
     def _call(self, method: str, *args) -> Any:
         try:

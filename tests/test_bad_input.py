@@ -8,6 +8,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -128,6 +129,33 @@ def test_metrics_port_whose_balancer_port_is_taken_is_found_before_ray_starts(tm
         proc = _cli("train", "--out", tmp_path / "run", "--metrics-port", port, *TINY_RUN)
     _assert_refused(proc, f"--metrics-port {port}", f"port {port + 1}", "balancer")
     assert not (tmp_path / "run").exists()  # refused before the run folder (and Ray) started
+
+
+def _trainer_actors(ray) -> set[str]:
+    """The named actors of this process's trainers (balancer and rollout actors) alive now."""
+    prefix = f"phased-amp-balancer-{os.getpid()}-"
+    return {a["name"] for a in ray.util.list_named_actors(all_namespaces=True) if a["name"].startswith(prefix)}
+
+
+def test_a_balancer_that_cannot_start_stops_the_trainer_in_one_line_and_leaves_no_actor(ray_local, tmp_path):
+    """In process (a Trainer, as a grid run builds one): the balancer starts beside the rollout actors; when
+    it cannot bind its metrics port, the trainer says so and takes its rollout actors down with it."""
+    from learner.app.config import ConfigError, preset_config
+    from learner.app.trainer import Trainer
+
+    before = _trainer_actors(ray_local)
+    port, taken = _free_port_with_next_taken()
+    config = preset_config("default", iterations=1, envs_per_actor=4, horizon=8, metrics_port=port,
+                           out=str(tmp_path / "run"))
+    with taken, pytest.raises(ConfigError, match=rf"the balancer service did not start \(its metrics port: "
+                                                 rf"{port + 1}\): .*(in use|Errno)"):
+        Trainer(config, tmp_path / "run")
+    for _ in range(100):  # ray.kill returns before the actors are gone
+        if _trainer_actors(ray_local) == before:
+            break
+        time.sleep(0.1)
+    assert _trainer_actors(ray_local) == before
+    assert not list((tmp_path / "run").glob("checkpoints/step-*.pt"))
 
 
 # ------------------------------------------------------------------------------------------ eval: the run's clip

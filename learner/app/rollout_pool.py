@@ -47,7 +47,11 @@ class RolloutPool:
         self.restart_steps: list[int] = []  # the learner step of each restart in this process
         self.reported_seq = [0] * k
         self.actors = [self._create(i) for i in range(k)]
-        self.placements = self.wait_placed(range(k))
+        try:
+            self.placements = self.wait_placed(range(k))
+        except BaseException:  # no pool to close: its actors go here
+            self.kill()
+            raise
 
     def _create(self, i: int):
         rc, net = self.config.run, self.config.network
@@ -73,7 +77,7 @@ class RolloutPool:
             raise ActorFailure(f"actor(s) {indices} not placed within {timeout:g} s (run.actor_start_timeout): "
                                f"no free CPU for them in the cluster?") from None
         except ray.exceptions.RayActorError as exc:  # died while starting: its constructor failed, or its node
-            raise ActorDiedStarting(f"a rollout actor died while starting: {_death_reason(exc)}") from None
+            raise ActorDiedStarting(f"a rollout actor died while starting: {death_reason(exc)}") from None
 
     def pids(self) -> list[int]:
         return [p["pid"] for p in self.placements]
@@ -146,7 +150,7 @@ class RolloutPool:
             ray.kill(actor)
 
 
-def _death_reason(exc: Exception) -> str:
+def death_reason(exc: Exception) -> str:
     """The last line of what killed an actor (its constructor's exception where there was one)."""
     cause = getattr(exc, "cause", None)
     text = str(cause if cause is not None else exc).strip()

@@ -25,7 +25,7 @@ from learner.app.checkpoint import CheckpointError, list_checkpoints, save_check
 from learner.app.config import ConfigError, TrainConfig, resolve_device
 from learner.app.files import write_atomic
 from learner.app.monitoring import RunMetrics, finite_number
-from learner.app.rollout_pool import ActorFailure, RolloutPool
+from learner.app.rollout_pool import ActorFailure, RolloutPool, death_reason
 from learner.app.run_folder import drop_metrics_from, read_resume_state, write_endpoints, write_run_folder
 from learner.app.run_lock import lock_run_folder
 from learner.app.tensorboard_log import TENSORBOARD_DIR
@@ -83,6 +83,7 @@ class Trainer:
         try:
             self._build(config, resume_state)
         except BaseException:
+            self._stop_started()
             self._folder_lock.release()
             raise
 
@@ -105,11 +106,12 @@ class Trainer:
 
         name = f"phased-amp-balancer-{os.getpid()}-{id(self)}"
         self._name, self._namespace = name, namespace
-        try:
-            self.balancer = BalancerClient(
-                config.balancer, name, namespace, state=resume_state["balancer"] if resume_state else None,
-                metrics_port=None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1),
-                on_restart=self._balancer_restarted)
+        balancer_port = None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1)
+        try:  # the service starts while the rollout actors do (each takes seconds: a process, its imports)
+            self.balancer = BalancerClient(config.balancer, name, namespace,
+                                           state=resume_state["balancer"] if resume_state else None,
+                                           metrics_port=balancer_port, on_restart=self._balancer_restarted,
+                                           wait=False)
         except BalancerError as exc:  # the config is validated already: it is the checkpoint's state
             raise CheckpointError(f"{self.run_dir}: the balancer state in the checkpoint does not fit: {exc}") from None
         try:
@@ -117,6 +119,11 @@ class Trainer:
                                     on_restart=self._actor_restarted)
         except ActorFailure as exc:
             raise ConfigError(f"run.actors = {rc.actors}: {exc}") from None
+        try:
+            self.balancer.wait_started()
+        except ray.exceptions.RayActorError as exc:
+            raise ConfigError(f"the balancer service did not start (its metrics port: {balancer_port}): "
+                              f"{death_reason(exc)}") from None
         if resume_state is not None:
             self._restore(resume_state)
 
@@ -339,13 +346,20 @@ class Trainer:
 
     def close(self) -> None:
         try:
-            self.metrics.close()
-            self.pool.kill()
-            self.balancer.close()
-            if self._owns_ray:
-                ray.shutdown()
+            self._stop_started()
         finally:
             self._folder_lock.release()
+
+    def _stop_started(self) -> None:
+        """Stop what this trainer started (all of it after ``__init__``; what ``_build`` got to if it failed)."""
+        if getattr(self, "metrics", None) is not None:
+            self.metrics.close()
+        if getattr(self, "pool", None) is not None:
+            self.pool.kill()
+        if getattr(self, "balancer", None) is not None:
+            self.balancer.close()
+        if self._owns_ray:
+            ray.shutdown()
 
 
 def _memory_answer(ref) -> dict[str, float]:
