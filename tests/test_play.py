@@ -4,6 +4,7 @@ display, an offscreen MUJOCO_GL, a display that does not open or a bad --run it 
 import math
 import os
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -104,33 +105,50 @@ def looks_drawn(figures: dict) -> bool:
     return figures["colours"] > 500 and figures["orange"] > 500 and figures["red"] >= 10 and figures["grey"] > 500
 
 
+def _ctrl_c_as_at_a_terminal() -> None:
+    """In play's process before it starts: SIGINT as a terminal delivers it. A suite started in the background
+    (``cmd &`` without job control, as CI runners and nohup do) passes SIGINT on ignored, and Python then raises
+    no KeyboardInterrupt for it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_play_shows_the_policy_and_the_keypad_moves_its_target(xvfb_display, tmp_path):
+    # Play runs until the test has seen the scene and the keypad's target, then gets Ctrl-C: on a starved
+    # machine Mesa's software GL can take many seconds to draw, which a fixed --seconds window would race.
+    # --seconds only bounds a play the test failed to stop.
     env = _env(xvfb_display)
-    proc = subprocess.Popen([str(BIN), "play", "--run", str(PRETRAINED), "--seconds", "5", "--seed", "1"], cwd=ROOT,
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([str(BIN), "play", "--run", str(PRETRAINED), "--seconds", "300", "--seed", "1"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_ctrl_c_as_at_a_terminal)
     out: list[str] = []
-    window_up = threading.Event()
+    window_up, target_moved = threading.Event(), threading.Event()
 
     def read_stdout() -> None:
         for line in proc.stdout:
             out.append(line)
             if KEYS_END in line:
                 window_up.set()
+            if line.startswith("target 3 m left: ("):
+                target_moved.set()
         window_up.set()  # the end of the output: play has ended, too
+        target_moved.set()
 
     reader = threading.Thread(target=read_stdout, daemon=True)
     reader.start()
     try:
-        window_up.wait(timeout=90)
+        window_up.wait(timeout=120)
         assert KEYS_END in "".join(out) and proc.poll() is None, "".join(out)
         subprocess.run([_tool("xdotool"), "key", "KP_4"], env=env, check=True, timeout=30)
-        # Mesa's software GL draws a few frames a second: take the screen until the scene is there (or play ends).
-        while True:
+        deadline = time.monotonic() + 240
+        while True:  # Mesa's software GL draws a few frames a second: take the screen until the scene is there
             image = screenshot(xvfb_display)
             figures = picture_figures(image)
-            if looks_drawn(figures) or proc.poll() is not None:
+            if looks_drawn(figures) or proc.poll() is not None or time.monotonic() > deadline:
                 break
             time.sleep(0.25)
+        target_moved.wait(timeout=60)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
@@ -139,7 +157,8 @@ def test_play_shows_the_policy_and_the_keypad_moves_its_target(xvfb_display, tmp
     stderr = proc.stderr.read()
     text = "".join(out)
     imwrite(tmp_path / "play.png", image)  # kept for a look when the picture figures fail
-    assert proc.returncode == 0, text + stderr[-3000:]
+    assert proc.returncode == 130, text + stderr[-3000:]  # ended by Ctrl-C, as a user ends it
+    assert "Traceback" not in stderr, stderr[-3000:]
     assert looks_drawn(figures), (figures, tmp_path / "play.png")
     assert "keypad 8 / 4 / 6 / 2" in text and "target 3 m left: (" in text, text
     played = [line for line in text.splitlines() if line.startswith("played ")]
