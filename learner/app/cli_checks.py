@@ -8,7 +8,7 @@ import socket
 import tempfile
 from pathlib import Path
 
-from learner.app.config import MAX_SEED, ConfigError, TrainConfig
+from learner.app.config import MAX_SEED, ConfigError, RunConfig, TrainConfig
 
 
 def check_seed(seed: int, flag: str = "--seed") -> None:
@@ -50,12 +50,13 @@ def check_writable_file(path: Path | None, flag: str = "--out") -> None:
     _probe_write(path.parent, f"{flag} {path}")
 
 
-def check_metrics_ports(port: int | None) -> None:
-    """The learner's metrics port and the balancer's (``port + 1``) are free on 127.0.0.1 (0: any free
-    ports, nothing to check)."""
+def check_metrics_ports(run: RunConfig) -> None:
+    """The learner's metrics port and the balancer's are free on 127.0.0.1 (0: any free ports, nothing to
+    check)."""
+    port = run.metrics_port
     if not port:
         return
-    for p, whose in ((port, "the learner's"), (port + 1, "the balancer's")):
+    for p, whose in ((port, "the learner's"), (run.balancer_metrics_port, "the balancer's")):
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             # As the metrics servers bind (SO_REUSEADDR), so a port in TIME_WAIT counts as free.
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -80,7 +81,7 @@ def check_motions_load(config: TrainConfig) -> None:
 def check_train_start(config: TrainConfig, run_dir: Path) -> None:
     """What a training run needs before Ray starts and before its folder is written."""
     check_writable_folder(run_dir)
-    check_metrics_ports(config.run.metrics_port)
+    check_metrics_ports(config.run)
     check_motions_load(config)
 
 

@@ -154,6 +154,11 @@ class RunConfig:
     def transitions_per_iteration(self) -> int:
         return self.actors * self.envs_per_actor * self.horizon
 
+    @property
+    def balancer_metrics_port(self) -> int | None:
+        """The balancer service serves its metrics on the learner's port + 1 (0: any free port; None: none)."""
+        return self.metrics_port + 1 if self.metrics_port else self.metrics_port
+
 
 @dataclass
 class TrainConfig:

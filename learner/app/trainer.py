@@ -106,7 +106,7 @@ class Trainer:
 
         name = f"phased-amp-balancer-{os.getpid()}-{id(self)}"
         self._name, self._namespace = name, namespace
-        balancer_port = None if rc.metrics_port is None else (0 if rc.metrics_port == 0 else rc.metrics_port + 1)
+        balancer_port = rc.balancer_metrics_port
         try:  # the service starts while the rollout actors do (each takes seconds: a process, its imports)
             self.balancer = BalancerClient(config.balancer, name, namespace,
                                            state=resume_state["balancer"] if resume_state else None,
