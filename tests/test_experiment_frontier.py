@@ -186,3 +186,18 @@ def test_an_experiment_folder_of_finished_runs_gets_frontier_png_and_its_section
     assert "| phased | phased (applied mean 0.40) | 2 |" in md and "`phased` (1.20 targets per episode" in md
     assert "is dominated: `fixed-0.5`" in md and md.index("## The frontier") < md.index("## Runs")
     assert "- every configuration: `env.task_form=location`, `env.target_timeout_seconds=5.0`\n" in md
+
+
+def test_results_md_names_the_command_for_the_whole_grid_beside_a_call_that_picked_runs():
+    from learner.app.experiments.report import whole_grid_command
+
+    grid = load_grid(FRONTIER, "cpu")
+    last = ("phased-amp experiment experiments/frontier.toml --budget cpu --out 'my results' "
+            "--only fixed-0.8-locomotion-s0 --max-runs=1 --report-only --parallel 1")
+    whole = "phased-amp experiment experiments/frontier.toml --budget cpu --out 'my results' --parallel 1"
+    assert whole_grid_command(last) == whole
+    md = results_markdown(grid, [], {}, {"command": last}, None)
+    assert f"- command (trains or resumes every run, then writes this report): `{whole}`" in md
+    assert f"- last call: `{last}`" in md
+    md = results_markdown(grid, [], {}, {"command": whole}, None)
+    assert "last call" not in md and whole in md

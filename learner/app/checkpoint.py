@@ -63,6 +63,14 @@ def list_checkpoints(run_dir: Path) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
+def checkpoint_step(path: Path) -> int:
+    """The learner steps done when ``path`` (a name :func:`list_checkpoints` returns) was saved."""
+    m = _NAME.match(Path(path).name)
+    if m is None:
+        raise CheckpointError(f"{path}: not a checkpoint's name (step-NNNNNNN.pt)")
+    return int(m.group(1))
+
+
 def latest_checkpoint(run_dir: Path) -> Path:
     found = list_checkpoints(run_dir)
     if not found:

@@ -359,11 +359,20 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             print(f"phased-amp experiment: {name} {value}: expected an integer >= 1", file=sys.stderr)
             return 2
+    if args.nodes is not None and (args.nodes < 1 or not args.dry_run):
+        print(f"phased-amp experiment: --nodes {args.nodes}: expected an integer >= 1, with --dry-run",
+              file=sys.stderr)
+        return 2
+    only = None if args.only is None else [n.strip() for n in args.only.split(",")]
     try:
+        if args.dry_run:
+            from learner.app.experiments.projection import dry_run
+
+            return dry_run(Path(args.config), args.budget, out, nodes=args.nodes or 4, address=args.address,
+                           only=only)
         return run_experiment(Path(args.config), args.budget, out, parallel=args.parallel, address=args.address,
                               max_runs=args.max_runs, progress_every=args.progress_every, command=command,
-                              report_only=args.report_only,
-                              only=None if args.only is None else [n.strip() for n in args.only.split(",")])
+                              report_only=args.report_only, only=only)
     except (ConfigError, CheckpointError) as exc:
         print(f"phased-amp experiment: {exc}", file=sys.stderr)
         return 2
@@ -516,6 +525,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (default 60)")
     p.add_argument("--report-only", action="store_true",
                    help="train nothing: write the tables and figures of the runs finished so far")
+    p.add_argument("--dry-run", action="store_true",
+                   help="train nothing: list the runs with their state in --out and project the wall time of "
+                        "those left, from the finished runs' rate or else a few learner steps measured now")
+    p.add_argument("--nodes", type=int, default=None,
+                   help="with --dry-run: also project for this many nodes like this one (default 4)")
     p.set_defaults(func=_cmd_experiment)
 
     p = sub.add_parser("eval", help="evaluate a trained run (writes DIR/eval.json)")

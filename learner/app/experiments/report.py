@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import shlex
 from typing import Any, Mapping, Sequence
 
 from learner.app.experiments.grid import Grid
@@ -135,6 +136,33 @@ def identical_configurations(grid: Grid, curves: Mapping[str, Sequence[Mapping[s
     return found
 
 
+#: Options of ``phased-amp experiment`` that choose which runs a call trains, not what they are (with
+#: whether each takes a value).
+_RUN_SELECTION = {"--only": True, "--max-runs": True, "--report-only": False}
+
+
+def whole_grid_command(command: str) -> str:
+    """``command`` without the options that pick runs: the call that trains or resumes every run."""
+    words, kept, skip = shlex.split(command), [], False
+    for word in words:
+        if skip:
+            skip = False
+        elif word.split("=", 1)[0] in _RUN_SELECTION:
+            skip = _RUN_SELECTION[word.split("=", 1)[0]] and "=" not in word
+        else:
+            kept.append(word)
+    return shlex.join(kept)
+
+
+def _command_lines(command: str) -> list[str]:
+    try:
+        whole = whole_grid_command(command)
+    except ValueError:  # not a shell line
+        return [f"- command: `{command}`"]
+    lines = [f"- command (trains or resumes every run, then writes this report): `{whole}`"]
+    return lines + ([f"- last call: `{command}`"] if whole != command else [])
+
+
 def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Mapping[str, Mapping[str, Any]],
                      meta: Mapping[str, Any], judge: Mapping[str, Any] | None,
                      identical: Sequence[tuple[str, str, str]] = (), sections: Sequence[str] = ()) -> str:
@@ -143,7 +171,7 @@ def results_markdown(grid: Grid, rows: Sequence[Mapping[str, Any]], results: Map
     done, planned = len(results), len(grid.runs)
     lines = [f"# Experiment `{grid.name}`, budget `{grid.budget}`", "",
              grid.description, "",
-             f"- command: `{meta.get('command', '?')}`",
+             *_command_lines(meta.get("command", "?")),
              f"- code: commit `{meta.get('commit', '?')}`" + (" (with uncommitted changes)" if meta.get("dirty") else ""),
              f"- runs: {done} of {planned} finished" + ("" if done == planned else " (the table covers the finished ones)"),
              *_session_lines(meta),

@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -96,6 +97,7 @@ def train_and_evaluate(config_dict: dict, run_dir: str, identity: dict, eval_epi
             trainer.close()
         if summary["gave_up"] or summary["interrupted"]:
             raise RunFailed(f"{identity['name']}: {summary['gave_up'] or 'interrupted'} (step {summary['steps']})")
+        trained = time.monotonic()
         records = read_metrics_records(folder / "metrics.jsonl")
         plot_curves(folder / "metrics.jsonl", folder / "curves.png", total_steps=config.run.iterations,
                     warmup_end=config.balancer.warmup_end, transition_end=config.balancer.transition_end)
@@ -103,7 +105,7 @@ def train_and_evaluate(config_dict: dict, run_dir: str, identity: dict, eval_epi
         export_policy(folder, folder / POLICY_DIR)
         write_atomic(folder / CURVES_FILE, curves_csv(records))
         result = {**identity, "resumed": resume, "training": training_summary(records, config.run.iterations),
-                  "eval": evaluation}
+                  "eval": evaluation, "after_training_seconds": time.monotonic() - trained}
         write_json_atomic(folder / RESULT_FILE, result)
         return result
 

@@ -48,6 +48,15 @@ def check_existing_runs(out: Path, grid: Grid) -> None:
                               f"({', '.join(diff)}): remove that folder or choose another --out")
 
 
+def check_only(grid: Grid, grid_path: Path, budget: str, only: Sequence[str] | None) -> None:
+    """ConfigError unless every name of ``--only`` is a run of the grid (None: no --only)."""
+    if only is not None:
+        unknown = sorted(set(only) - {s.name for s in grid.runs})
+        if unknown or not only:
+            raise ConfigError(f"--only {','.join(only)}: no run {', '.join(unknown) or '(none given)'} in "
+                              f"{grid_path} at budget {budget} (its runs: {', '.join(s.name for s in grid.runs)})")
+
+
 def source_commit(out: Path) -> dict[str, Any]:
     """The git commit of the code (and whether tracked files outside ``out`` have uncommitted changes)."""
     here = Path(__file__).resolve().parent
@@ -196,11 +205,7 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
     0 when every run has finished, 1 if a run failed, 3 if runs are left."""
     grid_path, out = Path(grid_path), Path(out)
     grid = load_grid(grid_path, budget, read_grid_file(grid_path))
-    if only is not None:
-        unknown = sorted(set(only) - {s.name for s in grid.runs})
-        if unknown or not only:
-            raise ConfigError(f"--only {','.join(only)}: no run {', '.join(unknown) or '(none given)'} in "
-                              f"{grid_path} at budget {budget} (its runs: {', '.join(s.name for s in grid.runs)})")
+    check_only(grid, grid_path, budget, only)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder")
     check_existing_runs(out, grid)

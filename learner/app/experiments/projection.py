@@ -1,0 +1,193 @@
+"""``phased-amp experiment --dry-run``: each run's state in the experiment folder, the training rate
+measured on this machine, and the wall time that rate projects for the unfinished runs on 1 and N nodes."""
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import os
+import statistics
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+from learner.app.checkpoint import checkpoint_step, list_checkpoints
+from learner.app.config import ConfigError
+from learner.app.experiments.grid import Grid, RunSpec
+from learner.app.experiments.run_task import read_result
+
+#: Learner steps timed by a measurement, after one untimed step (its first batch, the actors' warm-up).
+MEASURED_STEPS = 3
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """One run of the grid as its folder holds it: ``finished``, ``started`` (a checkpoint, no result) or
+    ``new``."""
+    name: str
+    state: str
+    steps_done: int
+    iterations: int
+    env_steps_per_step: int
+
+    @property
+    def env_steps(self) -> int:
+        return self.iterations * self.env_steps_per_step
+
+    @property
+    def env_steps_left(self) -> int:
+        return 0 if self.state == "finished" else (self.iterations - self.steps_done) * self.env_steps_per_step
+
+
+@dataclass(frozen=True)
+class Rate:
+    """Env steps per second of one run's training, and where the figure comes from."""
+    env_steps_per_s: float
+    source: str
+    #: Seconds a run spends after training (curves, evaluation, export), where runs recorded them.
+    after_training_s: float | None = None
+
+
+def plan_runs(grid: Grid, out: Path) -> list[RunPlan]:
+    """Every run of the grid with its state in ``out``; a started run goes on from its latest checkpoint."""
+    plans = []
+    for spec in grid.runs:
+        run_dir = Path(out) / "runs" / spec.name
+        per_step = spec.config.run.transitions_per_iteration
+        if read_result(run_dir) is not None:
+            plans.append(RunPlan(spec.name, "finished", grid.iterations, grid.iterations, per_step))
+            continue
+        saved = list_checkpoints(run_dir)
+        done = min(checkpoint_step(saved[-1]), grid.iterations) if saved else 0
+        plans.append(RunPlan(spec.name, "started" if done else "new", done, grid.iterations, per_step))
+    return plans
+
+
+def rate_of_finished_runs(grid: Grid, out: Path) -> Rate | None:
+    """The mean training rate of the grid's finished runs in ``out`` (None if none has finished)."""
+    rates, after = [], []
+    for spec in grid.runs:
+        result = read_result(Path(out) / "runs" / spec.name)
+        rate = ((result or {}).get("training") or {}).get("env_steps_per_s")
+        if isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0:
+            rates.append(float(rate))
+            if isinstance(result.get("after_training_seconds"), (int, float)):
+                after.append(float(result["after_training_seconds"]))
+    if not rates:
+        return None
+    spread = f"{min(rates):,.0f}-{max(rates):,.0f}" if len(rates) > 1 else f"{rates[0]:,.0f}"
+    source = (f"the mean of the {len(rates)} finished run{'s' if len(rates) > 1 else ''} in {out} "
+              f"({spread} env steps/s, as they trained)")
+    return Rate(statistics.fmean(rates), source, statistics.fmean(after) if after else None)
+
+
+def measure_rate(spec: RunSpec, log: Callable[[str], None], steps: int = MEASURED_STEPS) -> Rate:
+    """Train ``spec``'s config for 1 + ``steps`` learner steps in a temporary folder (removed after) on
+    the Ray this process is connected to and time the last ``steps``."""
+    import json
+
+    from learner.app.trainer import Trainer
+
+    load = os.getloadavg()[0]
+    if load > 0.5 * (os.cpu_count() or 1):
+        log(f"note: the machine is busy (load {load:.1f} on {os.cpu_count()} CPUs): the measured rate is "
+            f"lower than this machine's alone")
+    log(f"measuring: {1 + steps} learner steps of {spec.name} in a temporary folder")
+    with tempfile.TemporaryDirectory(prefix="phased-amp-measure-") as tmp:
+        run = dataclasses.replace(spec.config.run, iterations=1 + steps, out=tmp, checkpoint_every=1 + steps,
+                                  tensorboard=False)
+        config = dataclasses.replace(spec.config, run=run,
+                                     balancer=dataclasses.replace(spec.config.balancer, total_steps=1 + steps))
+        trainer = Trainer(config.validate(), Path(tmp), quiet=True)
+        try:
+            trainer.train()
+        finally:
+            trainer.close()
+        with open(Path(tmp) / "metrics.jsonl") as f:
+            seconds = [json.loads(line)["iteration_seconds"] for line in f if line.strip()][1:]
+    if not seconds or sum(seconds) <= 0:
+        raise RuntimeError(f"measuring {spec.name}: no timed learner step")
+    rate = spec.config.run.transitions_per_iteration * len(seconds) / sum(seconds)
+    return Rate(rate, f"measured now: {len(seconds)} learner steps of {spec.name} "
+                      f"({sum(seconds) / len(seconds):.2f} s each)")
+
+
+def makespan(durations: Sequence[float], slots: int) -> float:
+    """The wall time of ``durations`` on ``slots`` workers, longest first, each to the earliest free one."""
+    free = [0.0] * max(1, slots)
+    for d in sorted(durations, reverse=True):
+        heapq.heappush(free, heapq.heappop(free) + d)
+    return max(free)
+
+
+def duration(seconds: float) -> str:
+    minutes = round(seconds / 60)
+    h, m = divmod(minutes, 60)
+    return f"{h} h {m:02d} min" if h else f"{m} min"
+
+
+def projection_lines(grid: Grid, plans: Sequence[RunPlan], rate: Rate, nodes: int) -> list[str]:
+    """The dry run's report: the runs with their states, the rate, and the projected wall times."""
+    lines = [f"experiment {grid.name}/{grid.budget}: {len(plans)} runs of {grid.iterations:,} learner steps; "
+             f"nothing is trained (--dry-run)"]
+    width = max(len(p.name) for p in plans)
+    after = rate.after_training_s or 0.0
+    for p in plans:
+        state = {"finished": "finished", "new": "to train"}.get(p.state, f"at step {p.steps_done:,}")
+        left = "" if p.state == "finished" else f"  {duration(p.env_steps_left / rate.env_steps_per_s + after)}"
+        lines.append(f"  {p.name:<{width}}  {state:<16} {p.env_steps / 1e6:7.1f} M env steps{left}")
+    todo = [p for p in plans if p.state != "finished"]
+    lines.append(f"rate: {rate.env_steps_per_s:,.0f} env steps/s per run, {rate.source}")
+    if not todo:
+        lines.append("every run has finished: nothing to project")
+        return lines
+    times = [p.env_steps_left / rate.env_steps_per_s + after for p in todo]
+    env_left = sum(p.env_steps_left for p in todo)
+    extra = (f" and {duration(after)} of evaluation each" if rate.after_training_s
+             else " (training only: evaluation adds minutes per run)")
+    lines.append(f"left: {len(todo)} runs, {env_left / 1e6:,.1f} M env steps{extra}")
+    for n in sorted({1, nodes}):
+        lines.append(f"  {n} node{'s' if n > 1 else ' '} like this one, one run at a time each: "
+                     f"{duration(makespan(times, n))}")
+    lines.append(f"  no number of nodes makes it shorter than its longest run, {duration(max(times))}: a run's "
+                 f"learner is one process, so more nodes train more runs at once, not one run faster")
+    return lines
+
+
+def dry_run(grid_path: Path, budget: str, out: Path, *, nodes: int, address: str | None = None,
+            only: Sequence[str] | None = None, log: Callable[[str], None] = print) -> int:
+    """Print the runs ``phased-amp experiment`` would train (``only``: those of them) and the wall time
+    they project to; trains nothing and writes nothing in ``out``. The rate is the finished runs' in
+    ``out``, or else measured now on a few learner steps of the first run left."""
+    import ray
+
+    from actors.ray_setup import ClusterUnreachable, start_ray
+    from learner.app.experiments.grid import load_grid, read_grid_file
+    from learner.app.experiments.runner import check_existing_runs, check_only
+
+    grid_path, out = Path(grid_path), Path(out)
+    grid = load_grid(grid_path, budget, read_grid_file(grid_path))
+    check_only(grid, grid_path, budget, only)
+    check_existing_runs(out, grid)
+    chosen = [(spec, plan) for spec, plan in zip(grid.runs, plan_runs(grid, out))
+              if only is None or spec.name in only]
+    plans = [plan for _, plan in chosen]
+    left = [spec for spec, plan in chosen if plan.state != "finished"]
+    rate = rate_of_finished_runs(grid, out)
+    if rate is None and left:
+        try:
+            owns_ray = start_ray(address, num_cpus=os.cpu_count() or 2, log_to_driver=False)
+        except ClusterUnreachable as exc:
+            raise ConfigError(str(exc)) from None
+        try:
+            rate = measure_rate(left[0], log)
+        finally:
+            if owns_ray:
+                ray.shutdown()
+    if rate is None:
+        log(f"experiment {grid.name}/{grid.budget}: every run has finished in {out}")
+        return 0
+    for line in projection_lines(grid, plans, rate, nodes):
+        log(line)
+    return 0
