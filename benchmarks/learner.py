@@ -2,6 +2,7 @@
 side by side in one run on this machine (the whole system against its sampling alone: ``bench train``)."""
 from __future__ import annotations
 
+import contextlib
 import time
 
 import torch
@@ -33,8 +34,10 @@ def _fake_storage(cfg, ac: ActorCritic, g: torch.Generator) -> RolloutStorage:
                                       last_values=r(N))
 
 
-def _update_rate(cfg, sizes: tuple[int, int, int], seconds: float) -> tuple[float, int, int]:
-    g = torch.Generator().manual_seed(0)
+def _learner_parts(cfg, sizes: tuple[int, int, int], seed: int = 0):
+    """The preset's networks and update rules (seeded), a synthetic batch for them and its AMP samples."""
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed)
     net = cfg.network
     obs_size, action_size, amp_size = sizes
     ac = ActorCritic(obs_size, action_size, net.policy_hidden, net.activation, net.init_log_std)
@@ -43,15 +46,48 @@ def _update_rate(cfg, sizes: tuple[int, int, int], seconds: float) -> tuple[floa
     storage = _fake_storage(cfg, ac, g)
     B = storage.num_steps * storage.num_envs
     agent, demo = torch.randn(B, amp_size, generator=g), torch.randn(B, amp_size, generator=g)
+    return ac, disc, ppo, amp, storage, agent, demo, g
+
+
+def _precision(dtype: torch.dtype | None):
+    """bf16 autocast on the CPU for ``torch.bfloat16`` (the weights and Adam stay fp32), else fp32."""
+    return contextlib.nullcontext() if dtype is None else torch.autocast("cpu", dtype=dtype)
+
+
+def _update_rate(cfg, sizes: tuple[int, int, int], seconds: float,
+                 dtype: torch.dtype | None = None) -> tuple[float, int, int]:
+    _, _, ppo, amp, storage, agent, demo, g = _learner_parts(cfg, sizes)
+    B = storage.num_steps * storage.num_envs
     samples, start = 0, time.perf_counter()
     ppo_mb = disc_mb = 0
     while time.perf_counter() - start < seconds or samples == 0:
         storage.compute_returns(cfg.ppo.gamma, cfg.ppo.lam)
-        s1 = ppo.update(storage, g)
-        s2 = amp.update(agent, demo, g)
+        with _precision(dtype):
+            s1 = ppo.update(storage, g)
+            s2 = amp.update(agent, demo, g)
         ppo_mb, disc_mb = s1["num_minibatches"], s2["num_minibatches"]
         samples += B
     return samples / (time.perf_counter() - start), ppo_mb, disc_mb
+
+
+def update_difference(cfg, sizes: tuple[int, int, int], dtype: torch.dtype) -> dict[str, float]:
+    """How far one learner update in ``dtype`` moves the weights from where the fp32 update moves them,
+    from the same start on the same batch: ``|d_dtype - d_fp32| / |d_fp32|`` over the policy's and the
+    discriminator's parameters (d: the update's change of the weights)."""
+    moved = {}
+    for name, precision in (("fp32", None), ("other", dtype)):
+        ac, disc, ppo, amp, storage, agent, demo, g = _learner_parts(cfg, sizes, seed=1)
+        before = [p.detach().clone() for p in (*ac.parameters(), *disc.parameters())]
+        storage.compute_returns(cfg.ppo.gamma, cfg.ppo.lam)
+        with _precision(precision):
+            ppo.update(storage, g)
+            amp.update(agent, demo, g)
+        after = [p.detach() for p in (*ac.parameters(), *disc.parameters())]
+        n_ac = len(list(ac.parameters()))
+        deltas = [a - b for a, b in zip(after, before)]
+        moved[name] = (torch.cat([d.flatten() for d in deltas[:n_ac]]), torch.cat([d.flatten() for d in deltas[n_ac:]]))
+    return {part: float((moved["other"][i] - moved["fp32"][i]).norm() / moved["fp32"][i].norm())
+            for i, part in enumerate(("policy", "discriminator"))}
 
 
 def _bare_rate(cfg, sizes: tuple[int, int, int], seconds: float, ppo_mb: int, disc_mb: int) -> float:

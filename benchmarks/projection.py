@@ -8,7 +8,7 @@ from typing import Any
 import torch
 
 from actors.rollout import RolloutWorker
-from benchmarks.learner import _sizes, _update_rate
+from benchmarks.learner import _sizes, _update_rate, update_difference
 from learner.app.config import preset_config
 from nets.networks import ActorCritic, Discriminator, state_to_arrays
 from nets.normalizer import RunningNormalizer
@@ -75,16 +75,19 @@ def sampling_seconds_per_step(cfg, broadcast: bytes, seconds: float) -> float:
     return per_actor_batch * rc.actors
 
 
-def learner_seconds_per_step(cfg, seconds: float) -> float:
-    """Seconds of one learner update of ``cfg`` on a synthetic batch of its size (as ``bench learner``)."""
+def learner_seconds_per_step(cfg, seconds: float, dtype: torch.dtype | None = None) -> float:
+    """Seconds of one learner update of ``cfg`` on a synthetic batch of its size (as ``bench learner``;
+    ``dtype``: under that autocast)."""
     torch.set_num_threads(cfg.run.learner_threads)
-    return cfg.run.transitions_per_iteration / _update_rate(cfg, _sizes(cfg), seconds)[0]
+    return cfg.run.transitions_per_iteration / _update_rate(cfg, _sizes(cfg), seconds, dtype)[0]
 
 
-def measure(preset: str, seconds: float, minibatches: tuple[int, ...] = ()) -> dict[str, float]:
+def measure(preset: str, seconds: float, minibatches: tuple[int, ...] = (), bf16: bool = False) -> dict[str, float]:
     """The preset's learner seconds per step (one thread) and sampling seconds per step (one actor), and the
     projection from them; for each of ``minibatches``, the learner again with that PPO and discriminator
-    minibatch (``projection_{preset}_minibatch_{M}_*``, the same sampling)."""
+    minibatch (``projection_{preset}_minibatch_{M}_*``, the same sampling). With ``bf16``, the preset's
+    learner again under bf16 autocast (``projection_{preset}_bf16_*``), and how far one bf16 update moves
+    the weights from the fp32 one (``projection_{preset}_bf16_update_difference_{policy,discriminator}``)."""
     cfg = preset_config(preset, iterations=PAPER_STEPS)
     sizes = _sizes(cfg)
     learner_s = learner_seconds_per_step(cfg, seconds)
@@ -96,12 +99,17 @@ def measure(preset: str, seconds: float, minibatches: tuple[int, ...] = ()) -> d
                f"projection_{preset}_broadcast_mb": len(data) / 1e6,
                f"projection_{preset}_broadcast_encode_seconds": encode_s,
                **projection(preset, learner_s, sampling_s)}
-    for m in minibatches:
-        variant = cfg.with_settings([f"ppo.minibatch_size={m}", f"amp.disc_minibatch_size={m}"])
-        name = f"{preset}_minibatch_{m}"
-        variant_s = learner_seconds_per_step(variant, seconds)
+    variants = [(f"{preset}_minibatch_{m}", cfg.with_settings([f"ppo.minibatch_size={m}",
+                                                              f"amp.disc_minibatch_size={m}"]), None)
+                for m in minibatches]
+    for name, variant, dtype in variants + ([(f"{preset}_bf16", cfg, torch.bfloat16)] if bf16 else []):
+        variant_s = learner_seconds_per_step(variant, seconds, dtype)
         figures[f"projection_{name}_learner_seconds_per_step"] = variant_s
         figures.update(projection(name, variant_s, sampling_s))
+    if bf16:
+        torch.set_num_threads(cfg.run.learner_threads)
+        for part, value in update_difference(cfg, sizes, torch.bfloat16).items():
+            figures[f"projection_{preset}_bf16_update_difference_{part}"] = value
     return figures
 
 
@@ -116,8 +124,10 @@ def run_benchmark(seconds: float = 2.0, presets: tuple[str, ...] = PRESETS,
     ``projection_{preset}_{N}_nodes_{sync,overlapped}_hours`` for N in NODES and PAPER_STEPS steps
     (:func:`projected_seconds`: a perfect split of the sampling, one central learner). The paper preset
     samples synchronously (overlapped is a departure), the default one overlapped; the paper preset's
-    learner is measured again with each of ``paper_minibatches``."""
+    learner is measured again with each of ``paper_minibatches`` and under bf16 autocast (with the bf16
+    update's distance from the fp32 one)."""
     figures: dict[str, Any] = {"projection_steps": PAPER_STEPS}
     for preset in presets:
-        figures.update(measure(preset, seconds, paper_minibatches if preset == "paper" else ()))
+        paper = preset == "paper"
+        figures.update(measure(preset, seconds, paper_minibatches if paper else (), bf16=paper))
     return figures

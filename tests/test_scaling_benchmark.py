@@ -85,3 +85,17 @@ def test_projection_part_at_tiny_sizes():
         10_000 * (learner_s + sampling_s / 8) / 3600)
     assert figures["projection_default_2_nodes_overlapped_hours"] == pytest.approx(
         10_000 * max(learner_s, sampling_s / 2) / 3600)
+
+
+def test_the_bf16_update_difference_is_zero_for_fp32_and_measured_for_bf16():
+    import torch
+
+    from benchmarks.learner import _sizes, update_difference
+    from learner.app.config import preset_config
+
+    cfg = preset_config("default", iterations=10).with_settings(
+        ["run.envs_per_actor=4", "run.horizon=8", "ppo.minibatch_size=16", "amp.disc_minibatch_size=16"])
+    sizes = _sizes(cfg)
+    assert update_difference(cfg, sizes, None) == {"policy": 0.0, "discriminator": 0.0}  # the same start: no spread
+    bf16 = update_difference(cfg, sizes, torch.bfloat16)
+    assert set(bf16) == {"policy", "discriminator"} and all(0 < v < 100 for v in bf16.values()), bf16
