@@ -70,24 +70,30 @@ def _update_rate(cfg, sizes: tuple[int, int, int], seconds: float,
     return samples / (time.perf_counter() - start), ppo_mb, disc_mb
 
 
-def update_difference(cfg, sizes: tuple[int, int, int], dtype: torch.dtype) -> dict[str, float]:
-    """How far one learner update in ``dtype`` moves the weights from where the fp32 update moves them,
-    from the same start on the same batch: ``|d_dtype - d_fp32| / |d_fp32|`` over the policy's and the
-    discriminator's parameters (d: the update's change of the weights)."""
-    moved = {}
-    for name, precision in (("fp32", None), ("other", dtype)):
-        ac, disc, ppo, amp, storage, agent, demo, g = _learner_parts(cfg, sizes, seed=1)
-        before = [p.detach().clone() for p in (*ac.parameters(), *disc.parameters())]
+def update_difference(cfg, sizes: tuple[int, int, int], dtype: torch.dtype | None) -> dict[str, float]:
+    """How far one learner update in ``dtype`` (None: fp32) moves the weights from where the fp32 update
+    moves them, from the same start on the same batch in the same minibatch order: ``|d - d_fp32| /
+    |d_fp32|`` over the policy's and the discriminator's parameters (d: the update's change of the
+    weights). ``*_reshuffled``: the same for an fp32 update that only draws its minibatches in another
+    order, the spread an update has anyway (many Adam steps amplify any difference)."""
+    def moved(precision, order_seed: int):
+        ac, disc, ppo, amp, storage, agent, demo, _ = _learner_parts(cfg, sizes, seed=1)
+        g = torch.Generator().manual_seed(order_seed)
+        nets = (list(ac.parameters()), list(disc.parameters()))
+        before = [[p.detach().clone() for p in ps] for ps in nets]
         storage.compute_returns(cfg.ppo.gamma, cfg.ppo.lam)
         with _precision(precision):
             ppo.update(storage, g)
             amp.update(agent, demo, g)
-        after = [p.detach() for p in (*ac.parameters(), *disc.parameters())]
-        n_ac = len(list(ac.parameters()))
-        deltas = [a - b for a, b in zip(after, before)]
-        moved[name] = (torch.cat([d.flatten() for d in deltas[:n_ac]]), torch.cat([d.flatten() for d in deltas[n_ac:]]))
-    return {part: float((moved["other"][i] - moved["fp32"][i]).norm() / moved["fp32"][i].norm())
-            for i, part in enumerate(("policy", "discriminator"))}
+        return [torch.cat([(p.detach() - b).flatten() for p, b in zip(ps, bs)]) for ps, bs in zip(nets, before)]
+
+    reference, other, reshuffled = moved(None, 0), moved(dtype, 0), moved(None, 1)
+    figures = {}
+    for i, part in enumerate(("policy", "discriminator")):
+        scale = reference[i].norm()
+        figures[part] = float((other[i] - reference[i]).norm() / scale)
+        figures[f"{part}_reshuffled"] = float((reshuffled[i] - reference[i]).norm() / scale)
+    return figures
 
 
 def _bare_rate(cfg, sizes: tuple[int, int, int], seconds: float, ppo_mb: int, disc_mb: int) -> float:

@@ -107,6 +107,10 @@ def measure(preset: str, seconds: float, minibatches: tuple[int, ...] = (), bf16
         figures[f"projection_{name}_learner_seconds_per_step"] = variant_s
         figures.update(projection(name, variant_s, sampling_s))
     if bf16:
+        # Native bf16 matmuls need AVX-512 BF16 or AMX; elsewhere torch emulates them.
+        figures["projection_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+        figures["projection_cpu_native_bf16"] = float(torch.cpu._is_avx512_bf16_supported()
+                                                      or torch.cpu._is_amx_tile_supported())
         torch.set_num_threads(cfg.run.learner_threads)
         for part, value in update_difference(cfg, sizes, torch.bfloat16).items():
             figures[f"projection_{preset}_bf16_update_difference_{part}"] = value

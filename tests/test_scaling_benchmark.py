@@ -96,6 +96,9 @@ def test_the_bf16_update_difference_is_zero_for_fp32_and_measured_for_bf16():
     cfg = preset_config("default", iterations=10).with_settings(
         ["run.envs_per_actor=4", "run.horizon=8", "ppo.minibatch_size=16", "amp.disc_minibatch_size=16"])
     sizes = _sizes(cfg)
-    assert update_difference(cfg, sizes, None) == {"policy": 0.0, "discriminator": 0.0}  # the same start: no spread
+    fp32 = update_difference(cfg, sizes, None)
+    assert fp32["policy"] == 0.0 and fp32["discriminator"] == 0.0  # the same start and order: no spread
+    assert fp32["policy_reshuffled"] > 0 and fp32["discriminator_reshuffled"] > 0  # another order: some
     bf16 = update_difference(cfg, sizes, torch.bfloat16)
-    assert set(bf16) == {"policy", "discriminator"} and all(0 < v < 100 for v in bf16.values()), bf16
+    assert set(bf16) == set(fp32) and all(0 < v < 100 for v in bf16.values()), bf16
+    assert bf16["policy_reshuffled"] == fp32["policy_reshuffled"]  # the reference does not depend on dtype
