@@ -18,6 +18,7 @@ from learner.app.experiments.figures import figure1, weights_figure
 from learner.app.experiments.frontier import frontier_figure, frontier_markdown
 from learner.app.experiments.grid import Grid, RunSpec, load_grid, read_grid_file
 from learner.app.experiments.judge import judge_motion
+from learner.app.experiments.paper_claims import paper_claims_markdown
 from learner.app.experiments.report import identical_configurations, results_csv, results_markdown, table_rows
 from learner.app.experiments.run_task import (POLICY_DIR, RunFailed, read_curves, read_result, CURVES_FILE,
                                               train_and_evaluate_task)
@@ -163,7 +164,8 @@ def write_report(out: Path, grid: Grid, meta: dict[str, Any], log: Callable[[str
     rows = table_rows(grid, results)
     paths = {"results.csv": out / "results.csv", "results.md": out / "results.md",
              "figure1.png": out / "figure1.png", "weights.png": out / "weights.png"}
-    sections = frontier_markdown(grid, results, curves) if "frontier" in grid.figures else []
+    sections = paper_claims_markdown(grid, results)
+    sections += frontier_markdown(grid, results, curves) if "frontier" in grid.figures else []
     write_atomic(paths["results.csv"], results_csv(rows))
     write_atomic(paths["results.md"], results_markdown(grid, rows, results, meta, judge,
                                                        identical_configurations(grid, curves), sections))
