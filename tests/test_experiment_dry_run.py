@@ -66,6 +66,9 @@ def test_without_finished_runs_it_measures_a_few_learner_steps_and_leaves_no_fol
     text = "\n".join(lines)
     assert f"measuring: 4 learner steps of {only} in a temporary folder" in text, text
     assert f"measured now: 3 learner steps of {only}" in text
+    overlapped = load_grid(PAPER, "smoke").runs[0].config.run.overlap
+    assert "  a step: the learner's update " in text
+    assert ("(overlapped)" if overlapped else "(one after the other)") in text
     assert [line.split()[0] for line in lines if line.startswith("  ") and "env steps" in line] == [only]
     assert not out.exists()
 

@@ -47,6 +47,10 @@ class Rate:
     source: str
     #: Seconds a run spends after training (curves, evaluation, export), where runs recorded them.
     after_training_s: float | None = None
+    #: A learner step's update and sampling seconds, where measured now (None from finished runs).
+    learner_s: float | None = None
+    sample_s: float | None = None
+    overlapped: bool = False
 
 
 def plan_runs(grid: Grid, out: Path) -> list[RunPlan]:
@@ -105,12 +109,15 @@ def measure_rate(spec: RunSpec, log: Callable[[str], None], steps: int = MEASURE
         finally:
             trainer.close()
         with open(Path(tmp) / "metrics.jsonl") as f:
-            seconds = [json.loads(line)["iteration_seconds"] for line in f if line.strip()][1:]
+            records = [json.loads(line) for line in f if line.strip()][1:]
+    seconds = [r["iteration_seconds"] for r in records]
     if not seconds or sum(seconds) <= 0:
         raise RuntimeError(f"measuring {spec.name}: no timed learner step")
     rate = spec.config.run.transitions_per_iteration * len(seconds) / sum(seconds)
     return Rate(rate, f"measured now: {len(seconds)} learner steps of {spec.name} "
-                      f"({sum(seconds) / len(seconds):.2f} s each)")
+                      f"({sum(seconds) / len(seconds):.2f} s each)",
+                learner_s=statistics.median(r["learner_seconds"] for r in records),
+                sample_s=statistics.median(r["sample_seconds"] for r in records), overlapped=spec.config.run.overlap)
 
 
 def makespan(durations: Sequence[float], slots: int) -> float:
@@ -122,6 +129,8 @@ def makespan(durations: Sequence[float], slots: int) -> float:
 
 
 def duration(seconds: float) -> str:
+    if seconds < 59.5:
+        return f"{seconds:.0f} s"
     minutes = round(seconds / 60)
     h, m = divmod(minutes, 60)
     return f"{h} h {m:02d} min" if h else f"{m} min"
@@ -139,6 +148,14 @@ def projection_lines(grid: Grid, plans: Sequence[RunPlan], rate: Rate, nodes: in
         lines.append(f"  {p.name:<{width}}  {state:<16} {p.env_steps / 1e6:7.1f} M env steps{left}")
     todo = [p for p in plans if p.state != "finished"]
     lines.append(f"rate: {rate.env_steps_per_s:,.0f} env steps/s per run, {rate.source}")
+    if rate.learner_s is not None and rate.sample_s is not None:
+        mode = "overlapped" if rate.overlapped else "one after the other"
+        lines.append(f"  a step: the learner's update {rate.learner_s:.2f} s and sampling {rate.sample_s:.2f} s "
+                     f"({mode})")
+        if rate.learner_s >= rate.sample_s:
+            lines.append("  the learner bounds a step, so more actors do not shorten a run; a learner on a GPU "
+                         "(--device cuda), or a larger minibatch (a departure from the preset), does: "
+                         "`phased-amp bench projection` measures them")
     if not todo:
         lines.append("every run has finished: nothing to project")
         return lines
