@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import json
 import math
 import os
 import statistics
@@ -89,8 +90,6 @@ def rate_of_finished_runs(grid: Grid, out: Path) -> Rate | None:
 def measure_rate(spec: RunSpec, log: Callable[[str], None], steps: int = MEASURED_STEPS) -> Rate:
     """Train ``spec``'s config for 1 + ``steps`` learner steps in a temporary folder (removed after) on
     the Ray this process is connected to and time the last ``steps``."""
-    import json
-
     from learner.app.trainer import Trainer
 
     load = os.getloadavg()[0]
@@ -154,8 +153,8 @@ def projection_lines(grid: Grid, plans: Sequence[RunPlan], rate: Rate, nodes: in
                      f"({mode})")
         if rate.learner_s >= rate.sample_s:
             lines.append("  the learner bounds a step, so more actors do not shorten a run; a learner on a GPU "
-                         "(--device cuda), or a larger minibatch (a departure from the preset), does: "
-                         "`phased-amp bench projection` measures them")
+                         "(--device cuda) or a larger minibatch (a departure from the preset) would: "
+                         "`phased-amp bench projection` measures what it can here")
     if not todo:
         lines.append("every run has finished: nothing to project")
         return lines
