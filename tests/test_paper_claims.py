@@ -16,8 +16,8 @@ def test_directions_and_verdicts():
     assert verdict("higher", "higher") == "agrees with the paper"
     assert verdict("higher", "the same").startswith('does not confirm the paper\'s "higher"')
     assert verdict("the same", "lower") == 'differs from the paper\'s "the same"'
-    assert verdict("higher", "lower") == 'the opposite of the paper\'s "higher"'
-    assert verdict("higher", "higher (no interval)").startswith("one seed a side")
+    assert verdict("higher", "lower") == 'goes the opposite way to the paper\'s "higher"'
+    assert verdict("higher", "higher (no interval)") == 'cannot test the paper\'s "higher" (one seed a side: no interval)'
 
 
 def _result(judge: float, own: float) -> dict:
@@ -45,7 +45,7 @@ def test_the_section_answers_each_claim_per_motion_from_the_runs():
     assert 'the same, which does not confirm the paper\'s "higher"' in jog.split("**run**")[0]
     assert "the paper 0.55 against 0.54 (+2 %, the same)" in run and 'differs from the paper\'s "the same"' in run
     assert "`run1`: the paper 1.39 against 0.54 (+157 %, higher); here judge reward 0.110" in run
-    assert 'the opposite of the paper\'s "higher"' in run
+    assert 'goes the opposite way to the paper\'s "higher"' in run
     # run 2 has no walk figure in the paper; run 1 on walk has no finished runs here
     assert "`run2`" not in walk.split("**jog**")[0]
     assert "`run1`: the paper 0.90 against 1.02 (-12 %, lower); here no finished runs yet." in walk

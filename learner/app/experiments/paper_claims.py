@@ -38,14 +38,14 @@ def our_direction(difference: float, half_width: float) -> str:
 def verdict(paper: str, ours: str) -> str:
     """How our direction stands to the paper's, as a clause."""
     if ours.endswith("(no interval)"):
-        return f"one seed a side: no interval to test the paper's \"{paper}\""
+        return f"cannot test the paper's \"{paper}\" (one seed a side: no interval)"
     if ours == paper:
         return "agrees with the paper"
     if ours == "the same":
         return f"does not confirm the paper's \"{paper}\" (these seeds cannot tell it from the baseline)"
     if paper == "the same":
         return f"differs from the paper's \"the same\""
-    return f"the opposite of the paper's \"{paper}\""
+    return f"goes the opposite way to the paper's \"{paper}\""
 
 
 def _values(grid: Grid, results: Mapping[str, Mapping[str, Any]], configuration: str, motion: str,
@@ -56,7 +56,7 @@ def _values(grid: Grid, results: Mapping[str, Mapping[str, Any]], configuration:
 
 
 def _percent(new: float, old: float) -> str:
-    return f"{100 * (new - old) / old:+.0f} %" if old else "-"
+    return f"{round(100 * (new - old) / old):+d} %" if old else "-"
 
 
 def paper_claims_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]]) -> list[str]:
