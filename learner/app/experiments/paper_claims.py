@@ -18,7 +18,7 @@ MEASURES = (("judge_reward", "judge reward"), ("disc_reward", "own discriminator
 
 def paper_direction(value: float, baseline: float) -> str:
     """``higher``, ``lower`` or ``the same`` (within PAPER_SAME_WITHIN of the baseline)."""
-    change = (value - baseline) / baseline
+    change = (value - baseline) / abs(baseline) if baseline else value - baseline
     return "the same" if abs(change) <= PAPER_SAME_WITHIN else ("higher" if change > 0 else "lower")
 
 
@@ -61,8 +61,7 @@ def _percent(new: float, old: float) -> str:
 
 def paper_claims_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]]) -> list[str]:
     """The section's lines (none when the grid has no baseline with a paper figure)."""
-    names = [c.name for c in grid.configurations]
-    if BASELINE not in names or not grid.configuration(BASELINE).paper_disc_reward:
+    if BASELINE not in (c.name for c in grid.configurations) or not grid.configuration(BASELINE).paper_disc_reward:
         return []
     lines = ["", "## The paper's claims, per motion", "",
              "The paper's discriminator rewards are not on this table's LSGAN [0, 1] scale, so each of its "
