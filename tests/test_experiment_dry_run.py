@@ -77,9 +77,17 @@ def test_without_finished_runs_it_measures_a_few_learner_steps_and_leaves_no_fol
     (["--dry-run", "--nodes", "0"], "--nodes 0: expected an integer >= 1, with --dry-run"),
     (["--nodes", "2"], "--nodes 2: expected an integer >= 1, with --dry-run"),
     (["--dry-run", "--only", "nosuch-walk-s0"], "--only nosuch-walk-s0: no run nosuch-walk-s0"),
+    (["--dry-run", "--report-only"], "--dry-run trains and writes nothing: drop --report-only and --max-runs"),
 ])
 def test_bad_dry_run_arguments_are_one_line_and_exit_2(argv, error, tmp_path, capsys):
     assert main(["experiment", str(PAPER), "--out", str(tmp_path / "x"), *argv]) == 2
     err = capsys.readouterr().err
     assert error in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_dry_run_on_an_out_that_is_a_file_is_refused_as_the_real_call_refuses_it(tmp_path, capsys):
+    out = tmp_path / "results"
+    out.write_text("not a folder")
+    assert main(["experiment", str(PAPER), "--out", str(out), "--dry-run"]) == 2
+    assert f"--out {out}: exists and is not a folder" in capsys.readouterr().err

@@ -359,6 +359,10 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             print(f"phased-amp experiment: {name} {value}: expected an integer >= 1", file=sys.stderr)
             return 2
+    if args.dry_run and (args.report_only or args.max_runs is not None):
+        print("phased-amp experiment: --dry-run trains and writes nothing: drop --report-only and --max-runs",
+              file=sys.stderr)
+        return 2
     if args.nodes is not None and (args.nodes < 1 or not args.dry_run):
         print(f"phased-amp experiment: --nodes {args.nodes}: expected an integer >= 1, with --dry-run",
               file=sys.stderr)

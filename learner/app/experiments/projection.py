@@ -185,6 +185,8 @@ def dry_run(grid_path: Path, budget: str, out: Path, *, nodes: int, address: str
     grid_path, out = Path(grid_path), Path(out)
     grid = load_grid(grid_path, budget, read_grid_file(grid_path))
     check_only(grid, grid_path, budget, only)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
     check_existing_runs(out, grid)
     chosen = [(spec, plan) for spec, plan in zip(grid.runs, plan_runs(grid, out))
               if only is None or spec.name in only]
