@@ -179,15 +179,10 @@ def dry_run(grid_path: Path, budget: str, out: Path, *, nodes: int, address: str
     import ray
 
     from actors.ray_setup import ClusterUnreachable, start_ray
-    from learner.app.experiments.grid import load_grid, read_grid_file
-    from learner.app.experiments.runner import check_existing_runs, check_only
+    from learner.app.experiments.runner import load_checked_grid
 
     grid_path, out = Path(grid_path), Path(out)
-    grid = load_grid(grid_path, budget, read_grid_file(grid_path))
-    check_only(grid, grid_path, budget, only)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
-    check_existing_runs(out, grid)
+    grid = load_checked_grid(grid_path, budget, out, only)
     chosen = [(spec, plan) for spec, plan in zip(grid.runs, plan_runs(grid, out))
               if only is None or spec.name in only]
     plans = [plan for _, plan in chosen]

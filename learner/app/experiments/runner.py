@@ -58,6 +58,17 @@ def check_only(grid: Grid, grid_path: Path, budget: str, only: Sequence[str] | N
                               f"{grid_path} at budget {budget} (its runs: {', '.join(s.name for s in grid.runs)})")
 
 
+def load_checked_grid(grid_path: Path, budget: str, out: Path, only: Sequence[str] | None) -> Grid:
+    """The grid at ``budget``, once ``--only`` names its runs, ``out`` is a folder (or nothing yet) and
+    the run folders in it hold runs of the grid's settings (ConfigError otherwise)."""
+    grid = load_grid(grid_path, budget, read_grid_file(grid_path))
+    check_only(grid, grid_path, budget, only)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    check_existing_runs(out, grid)
+    return grid
+
+
 def source_commit(out: Path) -> dict[str, Any]:
     """The git commit of the code (and whether tracked files outside ``out`` have uncommitted changes)."""
     here = Path(__file__).resolve().parent
@@ -206,11 +217,7 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
     at once, at most ``max_runs`` in this call; none with ``report_only``), then write the report. Returns
     0 when every run has finished, 1 if a run failed, 3 if runs are left."""
     grid_path, out = Path(grid_path), Path(out)
-    grid = load_grid(grid_path, budget, read_grid_file(grid_path))
-    check_only(grid, grid_path, budget, only)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
-    check_existing_runs(out, grid)
+    grid = load_checked_grid(grid_path, budget, out, only)
     out.mkdir(parents=True, exist_ok=True)
     meta = _write_experiment_file(out, grid_path, grid, command, record_session=not report_only)
     todo = [s for s in grid.runs if read_result(run_dir_of(out, s)) is None]
