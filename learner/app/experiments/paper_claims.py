@@ -6,7 +6,7 @@ import math
 from typing import Any, Mapping, Sequence
 
 from learner.app.experiments.grid import Grid
-from learner.app.experiments.report import METRICS, metric_of
+from learner.app.experiments.report import format_stat, metric_values
 from learner.app.stats import mean_ci, welch_difference
 
 #: Within this relative change the paper's two numbers count as the same ("maintained").
@@ -48,13 +48,6 @@ def verdict(paper: str, ours: str) -> str:
     return f"goes the opposite way to the paper's \"{paper}\""
 
 
-def _values(grid: Grid, results: Mapping[str, Mapping[str, Any]], configuration: str, motion: str,
-            column: str) -> list[float]:
-    where = {c: w for c, _, w in METRICS}[column]
-    runs = [results[s.name] for s in grid.runs_of(configuration, motion) if s.name in results]
-    return [v for v in (metric_of(r, where) for r in runs) if v is not None]
-
-
 def _percent(new: float, old: float) -> str:
     return f"{round(100 * (new - old) / old):+d} %" if old else "-"
 
@@ -85,15 +78,15 @@ def paper_claims_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]]) 
                     f"{direction})")
             parts = []
             for column, words in MEASURES:
-                mine = _values(grid, results, c.name, motion, column)
-                base = _values(grid, results, BASELINE, motion, column)
+                mine = metric_values(grid, results, c.name, motion, column)
+                base = metric_values(grid, results, BASELINE, motion, column)
                 if not mine or not base:
                     continue
                 (m, m_ci, _), (b, b_ci, _) = mean_ci(mine), mean_ci(base)
                 d, w = welch_difference(mine, base)
                 ours = our_direction(d, w)
                 interval = f" ± {w:.3f}" if math.isfinite(w) else ""
-                parts.append(f"{words} {_fmt(m, m_ci)} against {_fmt(b, b_ci)}, difference {d:+.3f}{interval} "
+                parts.append(f"{words} {format_stat(m, m_ci)} against {format_stat(b, b_ci)}, difference {d:+.3f}{interval} "
                              f"({_percent(m, b)}; {len(mine)} and {len(base)} seeds): {ours}, which "
                              f"{verdict(direction, ours)}")
             sentences.append(text + ("; here " + "; ".join(parts) if parts else "; here no finished runs yet") + ".")
@@ -102,6 +95,3 @@ def paper_claims_markdown(grid: Grid, results: Mapping[str, Mapping[str, Any]]) 
             lines += [f"  - {s}" for s in sentences]
     return lines
 
-
-def _fmt(m: float, ci: float) -> str:
-    return f"{m:.3f}" + (f" ± {ci:.3f}" if math.isfinite(ci) else "")

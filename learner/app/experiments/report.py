@@ -90,11 +90,18 @@ def format_stat(m: float | None, ci: float = math.nan, digits: int = 3) -> str:
     return text if not math.isfinite(ci) else f"{text} ± {ci:.{digits}f}"
 
 
+def metric_values(grid: Grid, results: Mapping[str, Mapping[str, Any]], configuration: str, motion: str,
+                  column: str) -> list[float]:
+    """``column`` (a METRICS column) of each finished run of the configuration on the motion that has it."""
+    where = {c: w for c, _, w in METRICS}[column]
+    runs = [results[s.name] for s in grid.runs_of(configuration, motion) if s.name in results]
+    return [v for v in (metric_of(r, where) for r in runs) if v is not None]
+
+
 def differences(grid: Grid, results: Mapping[str, Mapping[str, Any]], baseline: str,
                 columns: Sequence[str]) -> list[dict[str, Any]]:
     """Per configuration (not the baseline) and motion: mean difference to the baseline and its 95 %
     Welch half-width, for ``columns``."""
-    where = {c: w for c, _, w in METRICS}
     out = []
     names = [c.name for c in grid.configurations]
     if baseline not in names:
@@ -103,12 +110,10 @@ def differences(grid: Grid, results: Mapping[str, Mapping[str, Any]], baseline: 
         if c.name == baseline:
             continue
         for motion in grid.motions:
-            mine = [results[s.name] for s in grid.runs_of(c.name, motion) if s.name in results]
-            base = [results[s.name] for s in grid.runs_of(baseline, motion) if s.name in results]
             row = {"configuration": c.name, "motion": motion}
             for col in columns:
-                a = [v for v in (metric_of(r, where[col]) for r in mine) if v is not None]
-                b = [v for v in (metric_of(r, where[col]) for r in base) if v is not None]
+                a = metric_values(grid, results, c.name, motion, col)
+                b = metric_values(grid, results, baseline, motion, col)
                 row[col] = welch_difference(a, b) if a and b else (math.nan, math.nan)
             out.append(row)
     return out
