@@ -1,5 +1,6 @@
-"""`phased-amp train` as schedulers and operators meet it: SIGTERM checkpoints like Ctrl-C (exit 143), and an
-unreachable --address fails within --connect-timeout with one line, exit 2, before writing anything."""
+"""`phased-amp train` and `experiment` as schedulers and operators meet them: SIGTERM checkpoints like Ctrl-C
+(exit 143), and an unreachable --address fails within --connect-timeout with one line, exit 2, before writing
+anything."""
 import os
 import secrets
 import signal
@@ -43,6 +44,42 @@ def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
     assert latest_checkpoint(out).name == f"step-{steps:07d}.pt"  # saved at the last finished step
     assert load_checkpoint(latest_checkpoint(out))["step"] == steps
     print(f"\nSIGTERM after {steps} steps: exit 143 {exit_seconds:.1f} s later, checkpoint at step {steps}, 0 steps lost")
+
+
+ONE_RUN_GRID = """
+name = "signals"
+preset = "default"
+motions = ["walk"]
+seeds = [0]
+eval_episodes = 1
+probe_episodes = 1
+[configurations.fixed]
+settings = { "balancer.schedule" = "fixed" }
+[budgets.long]
+iterations = 500
+settings = { "run.envs_per_actor" = 4, "run.horizon" = 16, "ppo.minibatch_size" = 64, "amp.disc_minibatch_size" = 64 }
+"""
+
+
+def test_sigterm_stops_an_experiment_checkpointing_its_running_run_and_exits_143(tmp_path):
+    grid, out = tmp_path / "grid.toml", tmp_path / "grid"
+    grid.write_text(ONE_RUN_GRID)
+    run = out / "runs" / "fixed-walk-s0"
+    proc = subprocess.Popen([str(BIN / "phased-amp"), "experiment", str(grid), "--budget", "long", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+    try:
+        wait_for_logged_steps(proc, run / "metrics.jsonl", 3, poll=0.2)
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=180)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, output[-3000:]
+    assert "interrupted (SIGTERM); the same command resumes it" in output, output[-3000:]
+    assert "Traceback" not in output and "SIGTERM received" not in output, output[-3000:]
+    assert not (run / "result.json").exists()
+    steps = len(read_metrics(run / "metrics.jsonl"))
+    assert 3 <= steps < 500
+    assert load_checkpoint(latest_checkpoint(run))["step"] == steps  # the run checkpointed its last step
 
 
 @pytest.mark.parametrize("address", ["127.0.0.1:1", "notahost:6379"])

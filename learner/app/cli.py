@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import json
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -380,10 +381,11 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     except (ConfigError, CheckpointError) as exc:
         print(f"phased-amp experiment: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("phased-amp experiment: interrupted; the same command resumes it (finished runs are kept)",
-              file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"phased-amp experiment: interrupted ({signal.Signals(signum).name}); the same command resumes it "
+              f"(finished runs are kept, running ones resume from their checkpoints)", file=sys.stderr)
+        return 128 + signum
 
 
 def _cmd_ray_config(args: argparse.Namespace) -> int:
