@@ -77,9 +77,8 @@ class Grid:
 
     def motions_of(self, configuration: str) -> tuple[str, ...]:
         """The budget's motions the configuration runs on (an alias's: its target's)."""
-        c = self.configuration(configuration)
-        own = self.configuration(c.same_as).motions if c.same_as else c.motions
-        return tuple(m for m in self.motions if own is None or m in own)
+        return _motions_of(self.configuration(configuration), {c.name: c for c in self.configurations},
+                           self.motions)
 
     def runs_of(self, configuration: str, motion: str) -> list[RunSpec]:
         """The runs a configuration's results come from (an alias's: its target's)."""
@@ -141,6 +140,17 @@ def read_grid_file(path: Path) -> dict[str, Any]:
         raise _fail(path, f"not valid TOML: {exc}") from None
 
 
+def _motions_of(c: Configuration, by_name: Mapping[str, Configuration], motions: tuple[str, ...]) -> tuple[str, ...]:
+    own = by_name[c.same_as].motions if c.same_as else c.motions
+    return tuple(m for m in motions if own is None or m in own)
+
+
+def _natural(path: Path, where: str, value: Any, least: int, meaning: str = "") -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < least:
+        raise _fail(path, f"{where} = {value!r}: expected an integer >= {least}{meaning}")
+    return value
+
+
 def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Grid:
     """The grid of the TOML file at ``path`` at ``budget``, every run's config built and validated
     (preset, then the grid's settings, the configuration's, then the budget's; ConfigError naming the
@@ -148,6 +158,38 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
     path = Path(path)
     data = read_grid_file(path) if data is None else data
     _check_keys(path, "the file", data, _GRID_KEYS)
+    b = _budget_table(path, data, budget)
+    preset = b.get("preset", data.get("preset", "default"))
+    if preset not in PRESETS:
+        where = f"[budgets.{budget}] preset" if "preset" in b else "preset"
+        raise _fail(path, f"{where} = {preset!r}: expected one of {PRESETS}")
+    raw = _check_keys(path, "[configurations]", data.get("configurations", {}), set(data.get("configurations", {})))
+    if not raw:
+        raise _fail(path, "has no [configurations.NAME] tables")
+    configurations = [_configuration(path, name, table, raw) for name, table in raw.items()]
+    motions = _str_list(path, f"[budgets.{budget}] motions", b.get("motions", data.get("motions", ["walk"])))
+    selected = _selected(path, budget, b, configurations, motions)
+    seeds = _int_list(path, f"[budgets.{budget}] seeds", b.get("seeds", data.get("seeds", [0])))
+    iterations = _natural(path, f"[budgets.{budget}] iterations", b.get("iterations"), 1)
+    episodes = _natural(path, "eval_episodes", b.get("eval_episodes", data.get("eval_episodes", 20)), 1)
+    probe = _natural(path, "probe_episodes", b.get("probe_episodes", data.get("probe_episodes", 0)), 0,
+                     " (0 = no direction probe)")
+    judge = {**JUDGE_DEFAULTS, **_check_keys(path, "[judge]", data.get("judge", {}), set(JUDGE_DEFAULTS)),
+             **_check_keys(path, f"[budgets.{budget}] judge", b.get("judge", {}), set(JUDGE_DEFAULTS))}
+    settings = (_settings(path, "settings", data.get("settings", {})),
+                _settings(path, f"[budgets.{budget}] settings", b.get("settings", {})))
+    figures = data.get("figures", [])
+    if not isinstance(figures, list) or not all(isinstance(f, str) for f in figures) or set(figures) - set(FIGURES):
+        raise _fail(path, f"figures = {figures!r}: expected a list of {list(FIGURES)}")
+    runs = _runs(path, preset, iterations, seeds, motions, selected, *settings)
+    return Grid(name=str(data.get("name", path.stem)), description=str(data.get("description", "")),
+                budget=budget, iterations=iterations, preset=preset, configurations=tuple(selected), motions=motions,
+                seeds=seeds, eval_episodes=episodes, judge=judge, runs=tuple(runs), source=data,
+                probe_episodes=probe, figures=tuple(dict.fromkeys(figures)))
+
+
+def _budget_table(path: Path, data: dict[str, Any], budget: str) -> dict[str, Any]:
+    """The ``[budgets.NAME]`` table of ``budget``, every budget's name and keys checked."""
     budgets = data.get("budgets", {})
     _check_keys(path, "[budgets]", budgets, set(budgets))
     for name, table in budgets.items():
@@ -156,42 +198,40 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
         _check_keys(path, f"[budgets.{name}]", table, _BUDGET_KEYS)
     if budget not in budgets:
         raise _fail(path, f"has no [budgets.{budget}] table (it has: {', '.join(budgets) or 'none'})")
-    b = _check_keys(path, f"[budgets.{budget}]", budgets[budget], _BUDGET_KEYS)
-    preset = b.get("preset", data.get("preset", "default"))
-    if preset not in PRESETS:
-        where = f"[budgets.{budget}] preset" if "preset" in b else "preset"
-        raise _fail(path, f"{where} = {preset!r}: expected one of {PRESETS}")
+    return budgets[budget]
 
-    raw = _check_keys(path, "[configurations]", data.get("configurations", {}), set(data.get("configurations", {})))
-    if not raw:
-        raise _fail(path, "has no [configurations.NAME] tables")
-    configurations = []
-    for name, table in raw.items():
-        table = _check_keys(path, f"[configurations.{name}]", table, _CONFIGURATION_KEYS)
-        same_as = table.get("same_as")
-        if same_as is not None and (same_as not in raw or same_as == name or raw[same_as].get("same_as")):
-            raise _fail(path, f"[configurations.{name}] same_as = {same_as!r}: expected another configuration "
-                              f"that is not itself an alias")
-        if same_as is not None and ({"settings", "task_weight_from", "motions"} & set(table)):
-            raise _fail(path, f"[configurations.{name}]: an alias (same_as) has no settings of its own")
-        source = table.get("task_weight_from")
-        if source is not None and (source not in raw or source == name or raw[source].get("same_as")
-                                   or raw[source].get("task_weight_from")):
-            raise _fail(path, f"[configurations.{name}] task_weight_from = {source!r}: expected another "
-                              f"configuration that is neither an alias nor itself takes its weight from one")
-        paper = table.get("paper_disc_reward", {})
-        if not isinstance(paper, dict) or not all(isinstance(v, (int, float)) for v in paper.values()):
-            raise _fail(path, f"[configurations.{name}] paper_disc_reward = {paper!r}: expected motion = number")
-        configurations.append(Configuration(name, str(table.get("description", "")),
-                                            _settings(path, f"[configurations.{name}] settings",
-                                                      table.get("settings", {})),
-                                            same_as, {k: float(v) for k, v in paper.items()}, source,
-                                            _str_list(path, f"[configurations.{name}] motions", table["motions"])
-                                            if "motions" in table else None))
 
-    chosen = _str_list(path, f"[budgets.{budget}] configurations",
-                       b.get("configurations", [c.name for c in configurations]))
-    missing = [c for c in chosen if c not in raw]
+def _configuration(path: Path, name: str, table: Any, raw: dict[str, Any]) -> Configuration:
+    """``[configurations.NAME]``, its references to the others (``raw``) checked."""
+    where = f"[configurations.{name}]"
+    table = _check_keys(path, where, table, _CONFIGURATION_KEYS)
+    same_as = table.get("same_as")
+    if same_as is not None and (same_as not in raw or same_as == name or raw[same_as].get("same_as")):
+        raise _fail(path, f"{where} same_as = {same_as!r}: expected another configuration that is not itself "
+                          f"an alias")
+    if same_as is not None and ({"settings", "task_weight_from", "motions"} & set(table)):
+        raise _fail(path, f"{where}: an alias (same_as) has no settings of its own")
+    source = table.get("task_weight_from")
+    if source is not None and (source not in raw or source == name or raw[source].get("same_as")
+                               or raw[source].get("task_weight_from")):
+        raise _fail(path, f"{where} task_weight_from = {source!r}: expected another configuration that is "
+                          f"neither an alias nor itself takes its weight from one")
+    paper = table.get("paper_disc_reward", {})
+    if not isinstance(paper, dict) or not all(isinstance(v, (int, float)) for v in paper.values()):
+        raise _fail(path, f"{where} paper_disc_reward = {paper!r}: expected motion = number")
+    return Configuration(name, str(table.get("description", "")),
+                         _settings(path, f"{where} settings", table.get("settings", {})),
+                         same_as, {k: float(v) for k, v in paper.items()}, source,
+                         _str_list(path, f"{where} motions", table["motions"]) if "motions" in table else None)
+
+
+def _selected(path: Path, budget: str, b: dict[str, Any], configurations: list[Configuration],
+              motions: tuple[str, ...]) -> list[Configuration]:
+    """The configurations the budget runs: those it names (else all) that run on one of its motions, each
+    with the alias target and weight source it needs."""
+    by_name = {c.name: c for c in configurations}
+    chosen = _str_list(path, f"[budgets.{budget}] configurations", b.get("configurations", list(by_name)))
+    missing = [c for c in chosen if c not in by_name]
     if missing:
         raise _fail(path, f"[budgets.{budget}] configurations: no such configuration(s) {missing}")
     selected = [c for c in configurations if c.name in chosen]
@@ -202,58 +242,41 @@ def load_grid(path: Path, budget: str, data: dict[str, Any] | None = None) -> Gr
     if lacking:
         raise _fail(path, f"[budgets.{budget}] configurations: a configuration with task_weight_from needs "
                           f"its source too: add {lacking}")
-    motions = _str_list(path, f"[budgets.{budget}] motions", b.get("motions", data.get("motions", ["walk"])))
-    by_name = {c.name: c for c in configurations}
-    own = {c.name: by_name[c.same_as].motions if c.same_as else c.motions for c in selected}
-    idle = [name for name, ms in own.items() if ms is not None and not set(ms) & set(motions)]
+    idle = [c.name for c in selected if not _motions_of(c, by_name, motions)]
     if idle and "configurations" in b:
         raise _fail(path, f"[budgets.{budget}] configurations: {idle} run on none of its motions {list(motions)}")
     selected = [c for c in selected if c.name not in idle]
     for c in selected:
-        source = c.task_weight_from
-        uncovered = [m for m in motions if source and (own[c.name] is None or m in own[c.name])
-                     and own[source] is not None and m not in own[source]]
-        if uncovered:
-            raise _fail(path, f"[configurations.{c.name}] task_weight_from = {source!r}: {source} has no runs "
-                              f"on {uncovered} to take the weight from")
-    seeds = _int_list(path, f"[budgets.{budget}] seeds", b.get("seeds", data.get("seeds", [0])))
-    iterations = b.get("iterations")
-    if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations < 1:
-        raise _fail(path, f"[budgets.{budget}] iterations = {iterations!r}: expected an integer >= 1")
-    episodes = b.get("eval_episodes", data.get("eval_episodes", 20))
-    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
-        raise _fail(path, f"eval_episodes = {episodes!r}: expected an integer >= 1")
-    probe = b.get("probe_episodes", data.get("probe_episodes", 0))
-    if not isinstance(probe, int) or isinstance(probe, bool) or probe < 0:
-        raise _fail(path, f"probe_episodes = {probe!r}: expected an integer >= 0 (0 = no direction probe)")
-    judge = {**JUDGE_DEFAULTS, **_check_keys(path, "[judge]", data.get("judge", {}), set(JUDGE_DEFAULTS)),
-             **_check_keys(path, f"[budgets.{budget}] judge", b.get("judge", {}), set(JUDGE_DEFAULTS))}
-    budget_settings = _settings(path, f"[budgets.{budget}] settings", b.get("settings", {}))
-    grid_settings = _settings(path, "settings", data.get("settings", {}))
-    figures = data.get("figures", [])
-    if not isinstance(figures, list) or not all(isinstance(f, str) for f in figures) or set(figures) - set(FIGURES):
-        raise _fail(path, f"figures = {figures!r}: expected a list of {list(FIGURES)}")
+        if c.task_weight_from:
+            covered = _motions_of(by_name[c.task_weight_from], by_name, motions)
+            uncovered = [m for m in _motions_of(c, by_name, motions) if m not in covered]
+            if uncovered:
+                raise _fail(path, f"[configurations.{c.name}] task_weight_from = {c.task_weight_from!r}: "
+                                  f"{c.task_weight_from} has no runs on {uncovered} to take the weight from")
+    return selected
 
-    # Seed-major order: an interrupted grid has compared every configuration on the first seeds.
+
+def _runs(path: Path, preset: str, iterations: int, seeds: tuple[int, ...], motions: tuple[str, ...],
+          selected: list[Configuration], grid_settings: dict[str, Any],
+          budget_settings: dict[str, Any]) -> list[RunSpec]:
+    """Every run of the selected configurations (aliases have none of their own), each config built from
+    the preset and the grid's, configuration's and budget's settings in that order."""
+    by_name = {c.name: c for c in selected}
     runs = []
+    # Seed-major order: an interrupted grid has compared every configuration on the first seeds.
     for seed in seeds:
-        for c in selected:
-            if c.same_as:
-                continue
-            for motion in (m for m in motions if c.motions is None or m in c.motions):
+        for c in (c for c in selected if not c.same_as):
+            for motion in _motions_of(c, by_name, motions):
                 name = f"{c.name}-{motion}-s{seed}"
                 try:
                     config = preset_config(preset, motion=motion, iterations=iterations, seed=seed,
                                            out=f"runs/{name}")
-                    settings = {**grid_settings, **c.settings, **budget_settings}
-                    config = config.with_settings(_as_setting_strings(settings))
+                    config = config.with_settings(_as_setting_strings({**grid_settings, **c.settings,
+                                                                       **budget_settings}))
                 except ConfigError as exc:
                     raise _fail(path, f"run {name}: {exc}") from None
                 if c.task_weight_from and config.balancer.schedule != "fixed":
                     raise _fail(path, f"run {name}: task_weight_from sets a fixed weight, but its schedule is "
                                       f"{config.balancer.schedule!r} (set \"balancer.schedule\" = \"fixed\")")
                 runs.append(RunSpec(name, c.name, motion, seed, config))
-    return Grid(name=str(data.get("name", path.stem)), description=str(data.get("description", "")),
-                budget=budget, iterations=iterations, preset=preset, configurations=tuple(selected), motions=motions,
-                seeds=seeds, eval_episodes=episodes, judge=judge, runs=tuple(runs), source=data,
-                probe_episodes=probe, figures=tuple(dict.fromkeys(figures)))
+    return runs
