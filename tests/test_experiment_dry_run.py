@@ -7,6 +7,7 @@ import pytest
 
 from learner.app.cli import main
 from learner.app.experiments.grid import load_grid
+from learner.app.experiments import projection
 from learner.app.experiments.projection import dry_run, makespan
 from learner.app.experiments.report import format_duration
 
@@ -60,6 +61,35 @@ def test_the_projection_reads_finished_runs_rates_and_resumes_from_the_latest_ch
     assert f"1 node  like this one, one run at a time each: {format_duration(sum(left))}" in text
     assert f"3 nodes like this one, one run at a time each: {format_duration(makespan(left, 3))}" in text
     assert f"shorter than its longest run, {format_duration(max(left))}" in text
+
+
+def test_runs_recorded_training_as_many_at_once_as_the_experiment_would_set_the_rate_and_the_slots(
+        tmp_path, monkeypatch):
+    monkeypatch.setattr(projection.os, "cpu_count", lambda: 2)  # a node like this one: 2 runs at a time
+    grid = load_grid(PAPER, "smoke")
+    per_step = grid.runs[0].config.run.transitions_per_iteration
+    for spec, rate, at_once in zip(grid.runs, (300.0, 500.0, 900.0), (2, 2, 1)):
+        (tmp_path / "runs" / spec.name).mkdir(parents=True)
+        (tmp_path / "runs" / spec.name / "result.json").write_text(json.dumps(
+            {"training": {"env_steps_per_s": rate}, "after_training_seconds": 10.0, "runs_at_once": at_once}))
+    lines: list[str] = []
+
+    assert dry_run(PAPER, "smoke", tmp_path, nodes=3, log=lines.append) == 0
+
+    text = "\n".join(lines)
+    assert "rate: 400 env steps/s per run, the mean of the 2 finished runs" in text and "2 at a time)" in text
+    left = [grid.iterations * per_step / 400.0 + 10.0 for r in grid.runs[3:]]
+    assert f"1 node  like this one, 2 runs at a time each: {format_duration(makespan(left, 2))}" in text
+    assert f"3 nodes like this one, 2 runs at a time each: {format_duration(makespan(left, 6))}" in text
+    assert "upper bound" not in text
+    # without a run recorded so, every finished run's rate, one run at a time, and the note that says so
+    for spec in grid.runs[:2]:
+        (tmp_path / "runs" / spec.name / "result.json").unlink()
+    lines.clear()
+    assert dry_run(PAPER, "smoke", tmp_path, nodes=3, log=lines.append) == 0
+    text = "\n".join(lines)
+    assert "rate: 900 env steps/s per run" in text and "one run at a time each" in text
+    assert "the experiment trains 2 runs at a time on a node like this one" in text and "upper bound" in text
 
 
 def test_without_finished_runs_it_measures_a_few_learner_steps_and_leaves_no_folder(ray_local, tmp_path):

@@ -56,6 +56,8 @@ class Rate:
     learner_s: float | None = None
     sample_s: float | None = None
     overlapped: bool = False
+    #: How many runs trained at once on a node where the rate was measured (the projection's slots per node).
+    runs_at_once: int = 1
 
 
 def plan_runs(grid: Grid, out: Path) -> list[RunPlan]:
@@ -74,22 +76,35 @@ def plan_runs(grid: Grid, out: Path) -> list[RunPlan]:
     return plans
 
 
-def rate_of_finished_runs(grid: Grid, out: Path) -> Rate | None:
-    """The mean training rate of the grid's finished runs in ``out`` (None if none has finished)."""
-    rates, after = [], []
+def runs_at_once_here(grid: Grid) -> int:
+    """How many runs ``phased-amp experiment`` trains at once on a node like this one unless told
+    (``--parallel``): its CPUs over the actors of a run."""
+    return max(1, (os.cpu_count() or 1) // max(spec.config.run.actors for spec in grid.runs))
+
+
+def rate_of_finished_runs(grid: Grid, out: Path, runs_at_once: int = 1) -> Rate | None:
+    """The mean training rate of the grid's finished runs in ``out`` that trained ``runs_at_once`` at a
+    time (their ``result.json`` says); if none did, of every finished run, as trained one at a time (None
+    if none has finished)."""
+    found: list[tuple[float, float | None, int | None]] = []
     for spec in grid.runs:
-        result = read_result(Path(out) / "runs" / spec.name)
-        rate = ((result or {}).get("training") or {}).get("env_steps_per_s")
+        result = read_result(Path(out) / "runs" / spec.name) or {}
+        rate = (result.get("training") or {}).get("env_steps_per_s")
         if isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0:
-            rates.append(float(rate))
-            if isinstance(result.get("after_training_seconds"), (int, float)):
-                after.append(float(result["after_training_seconds"]))
-    if not rates:
+            after = result.get("after_training_seconds")
+            found.append((float(rate), float(after) if isinstance(after, (int, float)) else None,
+                          result.get("runs_at_once")))
+    chosen = [f for f in found if f[2] == runs_at_once] or found
+    if not chosen:
         return None
+    at_once = runs_at_once if chosen[0][2] == runs_at_once else 1
+    rates = [f[0] for f in chosen]
+    after = [f[1] for f in chosen if f[1] is not None]
     spread = f"{min(rates):,.0f}-{max(rates):,.0f}" if len(rates) > 1 else f"{rates[0]:,.0f}"
+    how = f"{at_once} at a time" if at_once > 1 else "as they trained"
     source = (f"the mean of the {len(rates)} finished run{'s' if len(rates) > 1 else ''} in {out} "
-              f"({spread} env steps/s, as they trained)")
-    return Rate(statistics.fmean(rates), source, statistics.fmean(after) if after else None)
+              f"({spread} env steps/s, {how})")
+    return Rate(statistics.fmean(rates), source, statistics.fmean(after) if after else None, runs_at_once=at_once)
 
 
 def measure_rate(spec: RunSpec, log: Callable[[str], None], steps: int = MEASURED_STEPS) -> Rate:
@@ -132,8 +147,9 @@ def makespan(durations: Sequence[float], slots: int) -> float:
     return max(free)
 
 
-def projection_lines(grid: Grid, plans: Sequence[RunPlan], rate: Rate, nodes: int) -> list[str]:
-    """The dry run's report: the runs with their states, the rate, and the projected wall times."""
+def projection_lines(grid: Grid, plans: Sequence[RunPlan], rate: Rate, nodes: int, slots: int = 1) -> list[str]:
+    """The dry run's report: the runs with their states, the rate, and the projected wall times (``slots``:
+    the runs the experiment trains at once on a node like this one)."""
     lines = [f"experiment {grid.name}/{grid.budget}: {len(plans)} runs of {grid.iterations:,} learner steps "
              f"from the {grid.preset} preset; nothing is trained (--dry-run)"]
     width = max(len(p.name) for p in plans)
@@ -161,9 +177,14 @@ def projection_lines(grid: Grid, plans: Sequence[RunPlan], rate: Rate, nodes: in
     extra = (f" and {format_duration(after)} of evaluation each" if rate.after_training_s
              else " (training only: evaluation adds minutes per run)")
     lines.append(f"left: {len(todo)} runs, {env_left / 1e6:,.1f} M env steps{extra}")
+    k = rate.runs_at_once
     for n in sorted({1, nodes}):
-        lines.append(f"  {n} node{'s' if n > 1 else ' '} like this one, one run at a time each: "
-                     f"{format_duration(makespan(times, n))}")
+        lines.append(f"  {n} node{'s' if n > 1 else ' '} like this one, {'one run' if k == 1 else f'{k} runs'} "
+                     f"at a time each: {format_duration(makespan(times, n * k))}")
+    if slots > k:
+        lines.append(f"  (the experiment trains {slots} runs at a time on a node like this one, each slower than "
+                     f"alone; no finished run here recorded training so, so this projects one at a time: an "
+                     f"upper bound)")
     lines.append(f"  no number of nodes makes it shorter than its longest run, {format_duration(max(times))}: a run's "
                  f"learner is one process, so more nodes train more runs at once, not one run faster")
     if any(p.after for p in todo):
@@ -188,7 +209,8 @@ def dry_run(grid_path: Path, budget: str, out: Path, *, nodes: int, address: str
               if only is None or spec.name in only]
     plans = [plan for _, plan in chosen]
     left = [spec for spec, plan in chosen if plan.state != "finished"]
-    rate = rate_of_finished_runs(grid, out)
+    slots = runs_at_once_here(grid)
+    rate = rate_of_finished_runs(grid, out, slots)
     if rate is None and left:
         try:
             owns_ray = start_ray(address, num_cpus=os.cpu_count() or 2, log_to_driver=False)
@@ -202,6 +224,6 @@ def dry_run(grid_path: Path, budget: str, out: Path, *, nodes: int, address: str
     if rate is None:
         log(f"experiment {grid.name}/{grid.budget}: every run has finished in {out}")
         return 0
-    for line in projection_lines(grid, plans, rate, nodes):
+    for line in projection_lines(grid, plans, rate, nodes, slots):
         log(line)
     return 0

@@ -280,6 +280,7 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
 def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int, progress_every: float,
            log: Callable[[str], None]) -> list[str]:
     queue, running, failures, durations = list(todo), {}, [], []
+    at_once = min(parallel, len(todo))  # recorded with each result: the dry run projects from like runs
     started, last_line, changed = time.time(), 0.0, True
     try:
         while queue or running:
@@ -291,7 +292,7 @@ def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int,
                 spec = ready[1]
                 del queue[ready[0]]
                 identity = {"name": spec.name, "configuration": spec.configuration, "motion": spec.motion,
-                            "seed": spec.seed}
+                            "seed": spec.seed, "runs_at_once": at_once}
                 ref = train_and_evaluate_task.remote(spec_config(out, spec).to_dict(),
                                                      str(run_dir_of(out, spec).resolve()), identity,
                                                      grid.eval_episodes, grid.probe_episodes)
