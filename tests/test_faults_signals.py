@@ -14,6 +14,7 @@ import pytest
 
 from learner.app.checkpoint import latest_checkpoint, load_checkpoint
 from learner.app.monitoring import read_metrics
+from grids import one_run_grid
 from listeners import not_ray
 from processes import wait_for_logged_steps
 
@@ -46,26 +47,11 @@ def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
     print(f"\nSIGTERM after {steps} steps: exit 143 {exit_seconds:.1f} s later, checkpoint at step {steps}, 0 steps lost")
 
 
-ONE_RUN_GRID = """
-name = "signals"
-preset = "default"
-motions = ["walk"]
-seeds = [0]
-eval_episodes = 1
-probe_episodes = 1
-[configurations.fixed]
-settings = { "balancer.schedule" = "fixed" }
-[budgets.long]
-iterations = 500
-settings = { "run.envs_per_actor" = 4, "run.horizon" = 16, "ppo.minibatch_size" = 64, "amp.disc_minibatch_size" = 64 }
-"""
-
-
 def test_sigterm_stops_an_experiment_checkpointing_its_running_run_and_exits_143(tmp_path):
     grid, out = tmp_path / "grid.toml", tmp_path / "grid"
-    grid.write_text(ONE_RUN_GRID)
-    run = out / "runs" / "fixed-walk-s0"
-    proc = subprocess.Popen([str(BIN / "phased-amp"), "experiment", str(grid), "--budget", "long", "--out", str(out)],
+    grid.write_text(one_run_grid(500))
+    run = out / "runs" / "baseline-walk-s0"
+    proc = subprocess.Popen([str(BIN / "phased-amp"), "experiment", str(grid), "--budget", "smoke", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
     try:
         wait_for_logged_steps(proc, run / "metrics.jsonl", 3, poll=0.2)

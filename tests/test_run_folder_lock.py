@@ -15,6 +15,7 @@ from learner.app.cli import main
 from learner.app.config import preset_config
 from learner.app.monitoring import read_metrics
 from learner.app.run_lock import LOCK_FILE, RunFolderBusy, check_run_folder_free, lock_run_folder
+from grids import one_run_grid
 from processes import wait_for_logged_steps
 
 BIN = Path(sys.executable).parent / "phased-amp"
@@ -86,20 +87,7 @@ def test_the_cluster_placed_learner_task_meets_the_lock_and_writes_nothing(ray_l
     assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE]
 
 
-GRID = """name = "lock"
-description = "one tiny run"
-motions = ["walk"]
-seeds = [0]
-eval_episodes = 1
-
-[configurations.baseline]
-settings = { "balancer.schedule" = "fixed" }
-
-[budgets.smoke]
-iterations = 2
-settings = { "run.envs_per_actor" = 4, "run.horizon" = 8, "ppo.minibatch_size" = 32, "amp.disc_minibatch_size" = 32 }
-judge = { envs = 2, steps = 10, updates = 2, minibatch = 16 }
-"""
+GRID = one_run_grid(2, horizon=8, minibatch=32)
 
 
 def test_an_experiment_does_not_train_a_run_another_process_holds(ray_local, tmp_path):

@@ -59,7 +59,7 @@ def run_on_cluster(config: TrainConfig, run_dir: Path, resume: bool, cluster_gpu
         return ray.get(ref)
     except KeyboardInterrupt:
         log("stopping: the learner finishes its step and writes a checkpoint")
-        ray.cancel(ref)
+        ray.cancel(ref, recursive=False)  # its actors' calls in flight must finish for the step to save
         ready, _ = ray.wait([ref], timeout=600)
         signum = received[0] if received else signal.SIGINT
         try:

@@ -324,8 +324,8 @@ def _train(grid: Grid, out: Path, todo: list[RunSpec], parallel: int, done: int,
     except KeyboardInterrupt:
         log(f"interrupted: asking {len(running)} running run(s) to checkpoint and stop; "
             f"the next call resumes them")
-        for ref in running:
-            ray.cancel(ref)
+        for ref in running:  # not recursive: cancelling a run's actor calls would fail its step unsaved
+            ray.cancel(ref, recursive=False)
         ray.wait(list(running), num_returns=len(running), timeout=120)
         raise
     return failures
