@@ -2,9 +2,9 @@
 resumed), show progress, then judge every run and write the tables and figures."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
-import contextlib
 import os
 import signal
 import subprocess
