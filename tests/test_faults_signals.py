@@ -47,6 +47,28 @@ def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
     print(f"\nSIGTERM after {steps} steps: exit 143 {exit_seconds:.1f} s later, checkpoint at step {steps}, 0 steps lost")
 
 
+def test_sigterm_stops_a_cluster_placed_learner_at_its_last_step_and_exits_143(tmp_path):
+    """The learner runs as a Ray task (placement ``cluster``): SIGTERM to the command becomes Ray's cancel,
+    which the task takes like its own Ctrl-C."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([str(BIN / "phased-amp"), "train", "--iterations", "500", "--envs-per-actor", "4",
+                             "--horizon", "16", "--set", 'run.learner_placement="cluster"', "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+    try:
+        wait_for_logged_steps(proc, out / "metrics.jsonl", 3, poll=0.1)
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, output[-3000:]
+    assert "learner placed by Ray" in output and "stopping: the learner finishes its step" in output, output[-3000:]
+    assert "Traceback" not in output, output[-3000:]
+    steps = len(read_metrics(out / "metrics.jsonl"))
+    assert 3 <= steps < 500
+    assert f"interrupted after step {steps}: checkpoint written" in output, output[-3000:]
+    assert load_checkpoint(latest_checkpoint(out))["step"] == steps
+
+
 def test_sigterm_stops_an_experiment_checkpointing_its_running_run_and_exits_143(tmp_path):
     grid, out = tmp_path / "grid.toml", tmp_path / "grid"
     grid.write_text(one_run_grid(500))

@@ -9,6 +9,7 @@ from typing import Any, Callable
 import ray
 
 from learner.app.config import TrainConfig
+from learner.app.stop_signals import signals_as_interrupt
 
 PLACEMENTS = ("auto", "driver", "cluster")
 
@@ -48,28 +49,19 @@ def run_on_cluster(config: TrainConfig, run_dir: Path, resume: bool, cluster_gpu
     log(f"learner placed by Ray ({'a GPU' if options['num_gpus'] else 'no GPU'}); "
         f"its run folder {run_dir} is written on the node it lands on")
     ref = _learner_task.options(**options).remote(config.to_dict(), str(Path(run_dir).absolute()), resume)
-    received: list[int] = []
-
-    def stop(signum, frame):
-        received.append(signum)
-        raise KeyboardInterrupt
-
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return ray.get(ref)
-    except KeyboardInterrupt:
-        log("stopping: the learner finishes its step and writes a checkpoint")
-        ray.cancel(ref, recursive=False)  # its actors' calls in flight must finish for the step to save
-        ready, _ = ray.wait([ref], timeout=600)
-        signum = received[0] if received else signal.SIGINT
+    with signals_as_interrupt() as received:
         try:
-            summary = ray.get(ready[0]) if ready else cancelled_summary(signum)
-        except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError):
-            summary = cancelled_summary(signum)
-        return {**summary, "signal": int(signum)} if summary.get("interrupted") else summary
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+            return ray.get(ref)
+        except KeyboardInterrupt:
+            log("stopping: the learner finishes its step and writes a checkpoint")
+            ray.cancel(ref, recursive=False)  # its actors' calls in flight must finish for the step to save
+            ready, _ = ray.wait([ref], timeout=600)
+            signum = received() or signal.SIGINT
+            try:
+                summary = ray.get(ready[0]) if ready else cancelled_summary(signum)
+            except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError):
+                summary = cancelled_summary(signum)
+            return {**summary, "signal": int(signum)} if summary.get("interrupted") else summary
 
 
 def cancelled_summary(signum: int) -> dict[str, Any]:

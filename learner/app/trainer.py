@@ -1,12 +1,9 @@
 """The training driver: one learner process, K rollout actors and the balancer service on Ray, one run folder."""
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import signal
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +25,7 @@ from learner.app.monitoring import RunMetrics, finite_number
 from learner.app.rollout_pool import ActorFailure, RolloutPool, death_reason
 from learner.app.run_folder import drop_metrics_from, read_resume_state, write_endpoints, write_run_folder
 from learner.app.run_lock import lock_run_folder
+from learner.app.stop_signals import deferred_stop_signals
 from learner.app.tensorboard_log import TENSORBOARD_DIR
 from nets.networks import ActorCritic, Discriminator
 from protocol.messages import make_codec
@@ -230,7 +228,7 @@ class Trainer:
         start_time = time.perf_counter()
         last = None
         stopped_by, gave_up, non_finite = None, None, None
-        with _deferred_stop_signals() as stop_signal:
+        with deferred_stop_signals() as stop_signal:
             try:
                 while self.step < until:
                     t0 = time.perf_counter()
@@ -382,36 +380,6 @@ def _episode_stats(batches: list[dict]) -> dict[str, float]:
             "episode_length_mean": eps["length_sum"] / n_eps if eps["episodes"] else float("nan"),
             "fall_rate": eps["falls"] / n_eps if eps["episodes"] else float("nan"),
             "targets_reached": eps["targets_reached_steps"]}
-
-
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-@contextlib.contextmanager
-def _deferred_stop_signals():
-    """Within the block, SIGINT (Ctrl-C) and SIGTERM (schedulers, ``timeout``, Kubernetes) only record the
-    signal's number, read with the yielded function (None before one came); a second one stops at once.
-    Outside the main thread, where handlers cannot be set, nothing changes."""
-    requested: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: None
-        return
-
-    def handler(signum, frame):
-        if requested:  # a second signal: stop now
-            if signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            raise SystemExit(128 + signum)
-        requested.append(signum)
-        print(f"{signal.Signals(signum).name}: finishing this step and writing a checkpoint (again to abort)",
-              flush=True)
-
-    previous = {s: signal.signal(s, handler) for s in _STOP_SIGNALS}
-    try:
-        yield lambda: requested[0] if requested else None
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 def _status_line(r: dict, total: int) -> str:

@@ -2,13 +2,10 @@
 resumed), show progress, then judge every run and write the tables and figures."""
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
 import signal
-import subprocess
-import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -29,42 +26,10 @@ from learner.app.experiments.report import (format_duration, identical_configura
 from learner.app.experiments.run_task import (POLICY_DIR, RunFailed, read_curves, read_result, CURVES_FILE,
                                               train_and_evaluate_task)
 from learner.app.files import write_atomic, write_json_atomic
+from learner.app.stop_signals import signals_as_interrupt
 
 EXPERIMENT_FILE = "experiment.json"
 JUDGE_FILE = "judge.json"
-
-
-class StopSignal(KeyboardInterrupt):
-    """SIGTERM (a scheduler's stop) met while runs train: taken like Ctrl-C; ``signum`` says which came."""
-
-    def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """Within the block SIGTERM is taken like Ctrl-C, so the running runs checkpoint instead of the process
-    dying mid-step; it leaves the block as ``StopSignal``. Outside the main thread, where handlers cannot be
-    set, nothing changes."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    received: list[int] = []
-
-    def handler(signum, frame):
-        received.append(signum)
-        raise KeyboardInterrupt  # raised inside a Ray wait, a subclass would come out as a plain one
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    except KeyboardInterrupt:
-        if received:
-            raise StopSignal(received[0]) from None
-        raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def run_dir_of(out: Path, spec: RunSpec) -> Path:
@@ -262,7 +227,7 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
                 parallel = max(1, int(ray.cluster_resources().get("CPU", 1)) // per_run)
             log(f"experiment {grid.name}/{grid.budget}: {len(grid.runs)} runs, {done} finished before, "
                 f"{len(todo)} to train, {parallel} at a time; folder {out}")
-            with _sigterm_as_interrupt():
+            with signals_as_interrupt((signal.SIGTERM,)):  # Ctrl-C is KeyboardInterrupt already
                 failures = _train(grid, out, todo, parallel, done, progress_every, log)
         finally:
             if owns_ray:
