@@ -2,6 +2,7 @@
 and scheduled weights of run3-observe and run4 (and the fixed-style control's, taken from run3's),
 resuming without rerunning, and refused grid files."""
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -13,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from learner.app.config import ConfigError
-from learner.app.experiments.grid import load_grid
+from learner.app.experiments.grid import default_parallel, load_grid
 from learner.app.stats import mean_ci, welch_difference
 from learner.app.experiments.run_task import read_curves
 from learner.app.experiments.runner import run_experiment
@@ -194,6 +195,16 @@ def test_a_budget_may_start_its_runs_from_another_preset(tmp_path):
     with pytest.raises(ConfigError, match=r"\[budgets.paper\] preset = 'papr': expected one of"):
         load_grid(path, "paper")
     load_grid(path, "cpu")  # another budget's table is only checked for its keys
+
+
+def test_runs_at_once_by_default_are_the_cpus_over_the_most_actors_a_run_has():
+    runs = load_grid(PAPER, "cpu").runs
+    one_actor = [r for r in runs if r.config.run.actors == 1]
+    two_actors = [dataclasses.replace(r, config=dataclasses.replace(
+        r.config, run=dataclasses.replace(r.config.run, actors=2))) for r in one_actor[:1]]
+    assert one_actor and default_parallel(2, one_actor) == 2 and default_parallel(16.0, one_actor) == 16
+    assert default_parallel(4, one_actor + two_actors) == 2
+    assert default_parallel(1, two_actors) == 1  # never none at all
 
 
 def test_cli_refuses_a_bad_grid_with_one_line_and_writes_nothing(tmp_path):

@@ -7,7 +7,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from learner.app.config import PRESETS, ConfigError, TrainConfig, preset_config
 
@@ -84,6 +84,12 @@ class Grid:
         """The runs a configuration's results come from (an alias's: its target's)."""
         target = self.configuration(configuration).same_as or configuration
         return [r for r in self.runs if r.configuration == target and r.motion == motion]
+
+
+def default_parallel(cpus: float, runs: Sequence[RunSpec]) -> int:
+    """How many of ``runs`` ``phased-amp experiment`` trains at once on ``cpus`` CPUs unless told
+    (``--parallel``): the CPUs over the most actors any of them has (each actor holds one)."""
+    return max(1, int(cpus) // max((spec.config.run.actors for spec in runs), default=1))
 
 
 def _fail(path: Path, what: str) -> ConfigError:

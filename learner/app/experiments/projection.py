@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 
 from learner.app.checkpoint import checkpoint_step, list_checkpoints
 from learner.app.config import ConfigError
-from learner.app.experiments.grid import Grid, RunSpec
+from learner.app.experiments.grid import Grid, RunSpec, default_parallel
 from learner.app.experiments.derived_weight import waiting_for
 from learner.app.experiments.report import format_duration
 from learner.app.experiments.run_task import read_result
@@ -74,12 +74,6 @@ def plan_runs(grid: Grid, out: Path) -> list[RunPlan]:
         after = grid.configuration(spec.configuration).task_weight_from if waiting_for(grid, out, spec) else None
         plans.append(RunPlan(spec.name, "started" if done else "new", done, grid.iterations, per_step, after))
     return plans
-
-
-def runs_at_once_here(grid: Grid) -> int:
-    """How many runs ``phased-amp experiment`` trains at once on a node like this one unless told
-    (``--parallel``): its CPUs over the actors of a run."""
-    return max(1, (os.cpu_count() or 1) // max(spec.config.run.actors for spec in grid.runs))
 
 
 def rate_of_finished_runs(grid: Grid, out: Path, runs_at_once: int = 1) -> Rate | None:
@@ -209,7 +203,7 @@ def dry_run(grid_path: Path, budget: str, out: Path, *, nodes: int, address: str
               if only is None or spec.name in only]
     plans = [plan for _, plan in chosen]
     left = [spec for spec, plan in chosen if plan.state != "finished"]
-    slots = runs_at_once_here(grid)
+    slots = default_parallel(os.cpu_count() or 1, left or grid.runs)  # as the runner would, started here
     rate = rate_of_finished_runs(grid, out, slots)
     if rate is None and left:
         try:

@@ -18,7 +18,7 @@ from learner.app.experiments.code_version import source_commit
 from learner.app.experiments.derived_weight import resolved, waiting_for
 from learner.app.experiments.figures import figure1, weights_figure
 from learner.app.experiments.frontier import frontier_figure, frontier_markdown
-from learner.app.experiments.grid import Grid, RunSpec, load_grid, read_grid_file
+from learner.app.experiments.grid import Grid, RunSpec, load_grid, read_grid_file, default_parallel
 from learner.app.experiments.judge import judge_motion
 from learner.app.experiments.paper_claims import paper_claims_markdown
 from learner.app.experiments.report import (format_duration, identical_configurations, results_csv,
@@ -222,9 +222,8 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
         except ClusterUnreachable as exc:
             raise ConfigError(str(exc)) from None
         try:
-            per_run = max(spec.config.run.actors for spec in todo)
             if parallel is None:
-                parallel = max(1, int(ray.cluster_resources().get("CPU", 1)) // per_run)
+                parallel = default_parallel(ray.cluster_resources().get("CPU", 1), todo)
             log(f"experiment {grid.name}/{grid.budget}: {len(grid.runs)} runs, {done} finished before, "
                 f"{len(todo)} to train, {parallel} at a time; folder {out}")
             with signals_as_interrupt((signal.SIGTERM,)):  # Ctrl-C is KeyboardInterrupt already
