@@ -1,5 +1,5 @@
 """``python -m benchmarks [PART|all] [--json FILE] [--seconds S]`` (``learn [--minutes M] [--seed N] [--from-run
-DIR]`` and ``scaling``, which `all` leaves out): runs the benchmarks and prints each figure (``phased-amp bench`` calls :func:`run`)."""
+DIR]``, ``scaling`` and ``runs_at_once``, which `all` leaves out): runs the benchmarks and prints each figure (``phased-amp bench`` calls :func:`run`)."""
 from __future__ import annotations
 
 import argparse
@@ -10,8 +10,9 @@ from pathlib import Path
 
 PARTS = ("motions", "actors", "balancer", "learner", "train", "tensorboard", "rllib", "projection")
 
-#: Parts that `all` leaves out: they take minutes (``learn`` trains a run for --minutes).
-LONG_PARTS = ("learn", "scaling")
+#: Parts that `all` leaves out: they take minutes (``learn`` trains a run for --minutes; the others train
+#: several settings).
+LONG_PARTS = ("learn", "scaling", "runs_at_once")
 
 
 def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:

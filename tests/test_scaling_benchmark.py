@@ -1,4 +1,5 @@
-"""`bench scaling` (training env steps/s with 1, 2, 4 actors and on a 2-node cluster) and `bench projection`
+"""`bench scaling` (training env steps/s with 1, 2, 4 actors and on a 2-node cluster), `bench runs_at_once`
+(one run alone against two training together) and `bench projection`
 (the paper budget's wall time on N nodes from measured rates): the arithmetic by hand, the parts at tiny sizes."""
 import math
 from pathlib import Path
@@ -102,3 +103,16 @@ def test_the_bf16_update_difference_is_zero_for_fp32_and_measured_for_bf16():
     bf16 = update_difference(cfg, sizes, torch.bfloat16)
     assert set(bf16) == set(fp32) and all(0 < v < 100 for v in bf16.values()), bf16
     assert bf16["policy_reshuffled"] == fp32["policy_reshuffled"]  # the reference does not depend on dtype
+
+
+def test_runs_at_once_part_at_tiny_sizes(ray_local):
+    from benchmarks.runs_at_once import run_benchmark
+
+    figures = run_benchmark(seconds=0.1, settings=((1, 2), (2, 1)), envs_per_actor=4, horizon=8)
+    assert figures["runs_at_once_measured_steps"] == 3 and figures["runs_at_once_batch_transitions"] == 32
+    alone, pair = figures["runs_at_once_1_sim_threads_2_env_steps_per_s"], figures["runs_at_once_2_sim_threads_1_env_steps_per_s"]
+    each = [figures[f"runs_at_once_2_sim_threads_1_run_{i}_env_steps_per_s"] for i in (0, 1)]
+    assert all(math.isfinite(r) and r > 0 for r in [alone, *each])
+    assert pair == pytest.approx(sum(each))  # the throughput is the runs' rates together
+    assert figures["runs_at_once_1_sim_threads_2_over_alone"] == 1.0
+    assert figures["runs_at_once_2_sim_threads_1_over_alone"] == pytest.approx(pair / alone)

@@ -411,10 +411,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_motions)
 
     p = sub.add_parser("bench", help="run the shipped benchmarks (ratios measured side by side); `all` runs "
-                                     "every part but learn and scaling (minutes of training each)")
+                                     "every part but learn, scaling and runs_at_once (minutes of training each)")
     p.add_argument("part", nargs="?", default="all",
                    choices=("motions", "actors", "balancer", "learner", "train", "tensorboard", "rllib", "projection",
-                            "learn", "scaling", "all"))
+                            "learn", "scaling", "runs_at_once", "all"))
     p.add_argument("--json", metavar="FILE", help="also write the figures as one flat JSON object")
     p.add_argument("--seconds", type=float, default=2.0, help="measuring time per figure (default 2)")
     p.add_argument("--minutes", type=float, default=15.0,
