@@ -1,8 +1,9 @@
-"""results.md's run-code line: an id of the files a run executes at each call's commit, the same when only
-docs, tests or report writers changed, different when run code did, unknown for uncommitted changes."""
+"""results.md's run-code line (an id of the files a run executes at each call's commit: the same when only
+docs, tests or report writers changed, different when run code did, unknown for uncommitted changes), and
+the note a call gets when its run code differs from the grid's earlier calls."""
 import subprocess
 
-from learner.app.experiments.code_version import run_code_id, run_code_lines, source_commit
+from learner.app.experiments.code_version import code_change_note, run_code_id, run_code_lines, source_commit
 
 
 def _git(repo, *args):
@@ -58,3 +59,21 @@ def test_source_commit_tells_run_code_changes_from_other_changes(tmp_path):
     assert source_commit(out, repo) == {"commit": head, "dirty": True, "run_code_dirty": False}
     (repo / "actors" / "env.py").write_text("a = 2\n")
     assert source_commit(out, repo)["run_code_dirty"] is True
+
+
+def test_a_call_is_told_when_its_run_code_differs_from_the_grids_earlier_calls(tmp_path):
+    repo, first = _new_repo(tmp_path)
+    docs = _commit(repo, {"docs/x.md": "y\n"}, "docs")
+    code = _commit(repo, {"actors/env.py": "a = 2\n"}, "run code")
+
+    def note(*sessions):
+        return code_change_note({"sessions": list(sessions)}, repo)
+
+    assert note({"commit": first, "dirty": False}) is None  # the first call
+    assert note({"commit": first, "dirty": False}, {"commit": docs, "dirty": False}) is None  # same run code
+    changed = note({"commit": first, "dirty": False}, {"commit": docs, "dirty": False}, {"commit": code, "dirty": False})
+    assert changed.startswith(f"note: this call's run code `{run_code_id(code, repo)}` differs from the grid's "
+                              f"earlier calls'") and "git worktree add" in changed
+    uncommitted = note({"commit": first, "dirty": False}, {"commit": first, "dirty": True, "run_code_dirty": True})
+    assert "this call's run code has uncommitted changes" in uncommitted
+    assert note({"commit": first, "dirty": False}, {"commit": first, "dirty": True, "run_code_dirty": False}) is None

@@ -71,5 +71,27 @@ def run_code_lines(meta: Mapping[str, Any], repo: Path = _HERE) -> list[str]:
                                                  "shows what changed" if len(groups) > 1 else "")]
 
 
+def code_change_note(meta: Mapping[str, Any], repo: Path = _HERE) -> str | None:
+    """A line for the start of a call whose run code differs from an earlier call's of the same grid
+    (``meta["sessions"]``, this call last), or None where every call so far ran one version."""
+    sessions = meta.get("sessions") or []
+    if len(sessions) < 2:
+        return None
+    *earlier, this = sessions
+    if this.get("run_code_dirty", this.get("dirty")):
+        now = "this call's run code has uncommitted changes"
+    else:
+        code = run_code_id(this.get("commit", ""), repo)
+        if code is None:
+            return None  # not a git checkout: results.md says the version is not known
+        before = {run_code_id(s.get("commit", ""), repo) for s in earlier if not s.get("run_code_dirty", s.get("dirty"))}
+        if before <= {code}:
+            return None
+        now = f"this call's run code `{code}` differs from the grid's earlier calls'"
+    return (f"note: {now}, so the grid's runs will not all have run one version (results.md lists each "
+            f"call's); to train a grid on one version, run it from a checkout of one commit "
+            f"(`git worktree add DIR COMMIT`) with its own venv")
+
+
 def _calls(numbers: list[int]) -> str:
     return ", ".join(str(n) for n in numbers)

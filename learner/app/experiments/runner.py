@@ -14,7 +14,7 @@ import ray
 
 from actors.ray_setup import ClusterUnreachable, start_ray
 from learner.app.config import HOSTING_FIELDS, ConfigError, TrainConfig, differing_fields
-from learner.app.experiments.code_version import source_commit
+from learner.app.experiments.code_version import code_change_note, source_commit
 from learner.app.experiments.derived_weight import resolved, waiting_for
 from learner.app.experiments.figures import figure1, weights_figure
 from learner.app.experiments.frontier import frontier_figure, frontier_markdown
@@ -215,6 +215,8 @@ def run_experiment(grid_path: Path, budget: str, out: Path, *, parallel: int | N
     todo = [s for s in todo if only is None or s.name in only]
     if max_runs is not None or report_only:
         todo = [] if report_only else todo[:max_runs]
+    if todo and (note := code_change_note(meta)):
+        log(note)
     failures: list[str] = []
     if todo:
         try:
