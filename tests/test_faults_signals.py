@@ -24,47 +24,46 @@ ENV = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
 WITH_TOKEN = {**ENV, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
 
 
-def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
-    out = tmp_path / "run"
-    proc = subprocess.Popen([str(BIN / "phased-amp"), "train", "--iterations", "500", "--envs-per-actor", "4",
-                             "--horizon", "16", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+def _sigterm_after_steps(args: list[str], metrics: Path, timeout: float) -> tuple[str, int, float]:
+    """Start ``phased-amp ARGS`` and send it SIGTERM once ``metrics`` has 3 steps; checks it exits 143 with
+    no traceback, and returns its output, the steps it logged and the seconds from the signal to its exit."""
+    proc = subprocess.Popen([str(BIN / "phased-amp"), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env=ENV)
     try:
-        wait_for_logged_steps(proc, out / "metrics.jsonl", 3, poll=0.1)
+        wait_for_logged_steps(proc, metrics, 3, poll=0.1)
         sent = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        output, _ = proc.communicate(timeout=120)
-        exit_seconds = time.monotonic() - sent
+        output, _ = proc.communicate(timeout=timeout)
+        seconds = time.monotonic() - sent
     finally:
         proc.kill()
     assert proc.returncode == 143, output[-3000:]
-    assert "SIGTERM: finishing this step" in output and "checkpoint written" in output
-    assert "Traceback" not in output and "SIGTERM handler" not in output, output[-3000:]
-    steps = len(read_metrics(out / "metrics.jsonl"))
+    assert "Traceback" not in output, output[-3000:]
+    steps = len(read_metrics(metrics))
     assert 3 <= steps < 500
+    return output, steps, seconds
+
+
+TINY_TRAIN = ["train", "--iterations", "500", "--envs-per-actor", "4", "--horizon", "16"]
+
+
+def test_sigterm_finishes_the_step_checkpoints_and_exits_143(tmp_path):
+    out = tmp_path / "run"
+    output, steps, seconds = _sigterm_after_steps([*TINY_TRAIN, "--out", str(out)], out / "metrics.jsonl", 120)
+    assert "SIGTERM: finishing this step" in output and "checkpoint written" in output
+    assert "SIGTERM handler" not in output, output[-3000:]
     assert latest_checkpoint(out).name == f"step-{steps:07d}.pt"  # saved at the last finished step
     assert load_checkpoint(latest_checkpoint(out))["step"] == steps
-    print(f"\nSIGTERM after {steps} steps: exit 143 {exit_seconds:.1f} s later, checkpoint at step {steps}, 0 steps lost")
+    print(f"\nSIGTERM after {steps} steps: exit 143 {seconds:.1f} s later, checkpoint at step {steps}, 0 steps lost")
 
 
 def test_sigterm_stops_a_cluster_placed_learner_at_its_last_step_and_exits_143(tmp_path):
     """The learner runs as a Ray task (placement ``cluster``): SIGTERM to the command becomes Ray's cancel,
     which the task takes like its own Ctrl-C."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([str(BIN / "phased-amp"), "train", "--iterations", "500", "--envs-per-actor", "4",
-                             "--horizon", "16", "--set", 'run.learner_placement="cluster"', "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
-    try:
-        wait_for_logged_steps(proc, out / "metrics.jsonl", 3, poll=0.1)
-        proc.send_signal(signal.SIGTERM)
-        output, _ = proc.communicate(timeout=120)
-    finally:
-        proc.kill()
-    assert proc.returncode == 143, output[-3000:]
+    output, steps, _ = _sigterm_after_steps(
+        [*TINY_TRAIN, "--set", 'run.learner_placement="cluster"', "--out", str(out)], out / "metrics.jsonl", 120)
     assert "learner placed by Ray" in output and "stopping: the learner finishes its step" in output, output[-3000:]
-    assert "Traceback" not in output, output[-3000:]
-    steps = len(read_metrics(out / "metrics.jsonl"))
-    assert 3 <= steps < 500
     assert f"interrupted after step {steps}: checkpoint written" in output, output[-3000:]
     assert load_checkpoint(latest_checkpoint(out))["step"] == steps
 
@@ -73,20 +72,11 @@ def test_sigterm_stops_an_experiment_checkpointing_its_running_run_and_exits_143
     grid, out = tmp_path / "grid.toml", tmp_path / "grid"
     grid.write_text(one_run_grid(500))
     run = out / "runs" / "baseline-walk-s0"
-    proc = subprocess.Popen([str(BIN / "phased-amp"), "experiment", str(grid), "--budget", "smoke", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
-    try:
-        wait_for_logged_steps(proc, run / "metrics.jsonl", 3, poll=0.2)
-        proc.send_signal(signal.SIGTERM)
-        output, _ = proc.communicate(timeout=180)
-    finally:
-        proc.kill()
-    assert proc.returncode == 143, output[-3000:]
+    output, steps, _ = _sigterm_after_steps(["experiment", str(grid), "--budget", "smoke", "--out", str(out)],
+                                            run / "metrics.jsonl", 180)
     assert "interrupted (SIGTERM); the same command resumes it" in output, output[-3000:]
-    assert "Traceback" not in output and "SIGTERM received" not in output, output[-3000:]
+    assert "SIGTERM received" not in output, output[-3000:]
     assert not (run / "result.json").exists()
-    steps = len(read_metrics(run / "metrics.jsonl"))
-    assert 3 <= steps < 500
     assert load_checkpoint(latest_checkpoint(run))["step"] == steps  # the run checkpointed its last step
 
 
