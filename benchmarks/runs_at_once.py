@@ -16,7 +16,8 @@ from learner.app.config import preset_config
 from learner.app.monitoring import read_metrics
 
 #: (runs at once, physics threads per run's actor): alone as `train` runs, then two at once as the
-#: experiment trains them today, then two at once with the cores split between the runs' actors.
+#: experiment trains them (the preset's 2 threads each), then two at once with the cores split between
+#: the runs' actors (1 thread each).
 SETTINGS = ((1, 2), (2, 2), (2, 1))
 TAIL = 2  # steps left out at the end: the checkpointing last, and one where the other run may have ended
 
@@ -50,7 +51,8 @@ def setting_figures(tmp: Path, runs: int, sim_threads: int, measured_steps: int,
                                envs_per_actor=envs_per_actor, horizon=horizon, sim_threads=sim_threads,
                                checkpoint_every=iterations, tensorboard=False)
         refs.append(_train_task.remote(config.to_dict(), str(run_dir)))
-    rates = [steady_rate(records[:len(records) - TAIL + 1]) for records in ray.get(refs)]  # it drops 1 more
+    # steady_rate leaves out the last record itself, so it gets all but TAIL - 1 of them
+    rates = [steady_rate(records[:len(records) - TAIL + 1]) for records in ray.get(refs)]
     name = f"runs_at_once_{runs}_sim_threads_{sim_threads}"
     figures = {f"{name}_run_{i}_env_steps_per_s": rate for i, rate in enumerate(rates)}
     figures[f"{name}_env_steps_per_s"] = sum(rates)

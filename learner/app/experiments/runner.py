@@ -18,7 +18,7 @@ from learner.app.experiments.code_version import code_change_note, source_commit
 from learner.app.experiments.derived_weight import resolved, waiting_for
 from learner.app.experiments.figures import figure1, weights_figure
 from learner.app.experiments.frontier import frontier_figure, frontier_markdown
-from learner.app.experiments.grid import Grid, RunSpec, load_grid, read_grid_file, default_parallel
+from learner.app.experiments.grid import Grid, RunSpec, default_parallel, load_grid, read_grid_file
 from learner.app.experiments.judge import judge_motion
 from learner.app.experiments.paper_claims import paper_claims_markdown
 from learner.app.experiments.report import (format_duration, identical_configurations, results_csv,
