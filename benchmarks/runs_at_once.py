@@ -11,9 +11,8 @@ from typing import Any
 import ray
 
 from actors.ray_setup import start_ray
-from benchmarks.scaling import SKIP, STEPS_PER_SECOND, available_cores, steady_rate
-from learner.app.config import preset_config
-from learner.app.monitoring import read_metrics
+from benchmarks.scaling import SKIP, STEPS_PER_SECOND, available_cores, steady_rate, train_records
+from learner.app.config import TrainConfig, preset_config
 
 #: (runs at once, physics threads per run's actor): alone as `train` runs, then two at once as the
 #: experiment trains them (the preset's 2 threads each), then two at once with the cores split between
@@ -24,15 +23,7 @@ TAIL = 2  # steps left out at the end: the checkpointing last, and one where the
 
 def _train(config_dict: dict, run_dir: str) -> list[dict[str, Any]]:
     """One uninterrupted train() call (a checkpoint only at its end); its metrics records."""
-    from learner.app.config import TrainConfig
-    from learner.app.trainer import Trainer
-
-    trainer = Trainer(TrainConfig.from_dict(config_dict), Path(run_dir), quiet=True)
-    try:
-        trainer.train()
-    finally:
-        trainer.close()
-    return read_metrics(Path(run_dir) / "metrics.jsonl")
+    return train_records(TrainConfig.from_dict(config_dict), Path(run_dir))
 
 
 # As the experiment's run task: no CPU of its own; each run's rollout actor holds one.

@@ -17,7 +17,7 @@ from typing import Any
 import ray
 
 from actors.ray_setup import start_ray
-from learner.app.config import preset_config
+from learner.app.config import TrainConfig, preset_config
 from learner.app.monitoring import read_metrics
 
 ACTOR_COUNTS = (1, 2, 4)
@@ -51,14 +51,19 @@ def steady_rate(records: list[dict[str, Any]], skip: int = SKIP) -> float:
 def _train(tmp: Path, name: str, actors: int, envs_per_actor: int, horizon: int, sim_threads: int,
            measured_steps: int, address: str | None = None) -> list[dict[str, Any]]:
     """The metrics records of one uninterrupted train() call (a checkpoint only at its end)."""
-    from learner.app.trainer import Trainer
-
     iterations = SKIP + measured_steps + 1
     run_dir = tmp / name
     cfg = preset_config("default", iterations=iterations, out=str(run_dir), actors=actors,
                         envs_per_actor=envs_per_actor, horizon=horizon, sim_threads=sim_threads,
                         checkpoint_every=iterations, address=address, tensorboard=False)
-    trainer = Trainer(cfg, run_dir, quiet=True)
+    return train_records(cfg, run_dir)
+
+
+def train_records(config: TrainConfig, run_dir: Path) -> list[dict[str, Any]]:
+    """Train ``config`` in ``run_dir`` with a quiet Trainer, closed whatever happens; its metrics records."""
+    from learner.app.trainer import Trainer
+
+    trainer = Trainer(config, run_dir, quiet=True)
     try:
         trainer.train()
     finally:
