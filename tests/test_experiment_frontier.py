@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from learner.app.config import ConfigError
-from learner.app.experiments.frontier import dominates, frontier_figure, frontier_markdown, frontier_points
+from learner.app.experiments.frontier import axis_limits, dominates, frontier_figure, frontier_markdown, frontier_points
 from learner.app.experiments.grid import load_grid
 from learner.app.experiments.report import results_markdown, table_rows
 
@@ -158,6 +158,21 @@ def test_the_report_carries_the_frontier_section_and_draws_frontier_png(tmp_path
     frontier_figure(grid, {}, tmp_path / "empty.png")
     assert "`phased` has no finished run with both targets per episode and pose error yet." in \
         "\n".join(frontier_markdown(grid, {}))
+
+
+def test_the_figure_s_axes_span_the_runs_not_two_seed_intervals_and_stay_non_negative():
+    grid = load_grid(FRONTIER, "cpu")
+    results = _results(grid, phased=(0.09, 2.05))
+    results["fixed-0.5-locomotion-s1"]["eval"]["targets_per_episode"] = 0.1  # seeds far apart: a wide interval
+    points = frontier_points(grid, results, "locomotion")
+    wide = next(p for p in points if p.configuration == "fixed-0.5")
+    assert wide.targets[0] - wide.targets[1] < 0  # its 95 % interval reaches below zero
+    (x0, x1), (y0, y1) = axis_limits(points)
+    runs = [r for p in points for r in p.runs]
+    assert x0 >= 0 and y0 >= 0
+    assert all(x0 < x < x1 and y0 < y < y1 for x, y in runs)
+    assert y1 < wide.targets[0] + wide.targets[1]  # the interval is cut at the axis, not spanned
+    assert axis_limits(frontier_points(grid, {}, "locomotion")) is None
 
 
 def test_an_experiment_folder_of_finished_runs_gets_frontier_png_and_its_section(tmp_path):

@@ -234,16 +234,23 @@ def frontier_figure(grid: Grid, results: Mapping[str, Mapping[str, Any]], path: 
             ax.errorbar(p.pose[0], p.targets[0], xerr=_half(p.pose), yerr=_half(p.targets), fmt=marker,
                         color=color, markersize=size, capsize=3, elinewidth=1.2, zorder=z, label=label,
                         markeredgecolor="k" if not p.fixed else color)
+            # neighbours in task-weight order take alternate sides, level with their own marker, so
+            # close means neither print their names over each other nor beside the other's marker
+            right = i % 2 == 0
             ax.annotate(p.configuration, (p.pose[0], p.targets[0]), textcoords="offset points",
-                        # neighbours in task-weight order alternate above and below, so close means
-                        # do not print their names over each other
-                        xytext=((6, 6) if i % 2 == 0 else (6, -14)) if p.fixed else (-8, 9),
-                        ha="left" if p.fixed else "right", fontsize=8,
+                        xytext=((8, 0) if right else (-8, 0)) if p.fixed else (-8, 9),
+                        ha="left" if p.fixed and right else "right", va="center" if p.fixed else "baseline",
+                        fontsize=8,
                         fontweight="normal" if p.fixed else "bold", color="k", zorder=5,
                         bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75})
+        limits = axis_limits(points)
+        if limits:
+            ax.set_xlim(*limits[0])
+            ax.set_ylim(*limits[1])
         ax.set_xlabel("pose error against the nearest clip frame (lower is better, \u2190)")
         ax.set_ylabel("targets reached per episode (higher is better, \u2191)")
-        ax.set_title(f"{motion}: small markers one run each; means with 95 % intervals", fontsize=10)
+        ax.set_title(f"{motion}: small markers one run each; means with 95 % intervals (cut at the axes)",
+                     fontsize=10)
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="best")
@@ -255,6 +262,23 @@ def frontier_figure(grid: Grid, results: Mapping[str, Mapping[str, Any]], path: 
     out = save_png(fig, path, dpi=110)
     plt.close(fig)
     return out
+
+
+def axis_limits(points: Sequence[Point], margin: float = 0.12) -> tuple[tuple[float, float], ...] | None:
+    """((x0, x1), (y0, y1)) spanning every run and mean with ``margin`` of the span on each side, never
+    below 0 (neither axis can be negative); None without a run. Intervals are left out: with two seeds a
+    95 % t interval is 12.7 standard errors wide and would shrink the runs to a dot."""
+    xs = [r[0] for p in points for r in p.runs] + [p.pose[0] for p in points if p.measured]
+    ys = [r[1] for p in points for r in p.runs] + [p.targets[0] for p in points if p.measured]
+    if not xs:
+        return None
+
+    def span(values: list[float], least: float) -> tuple[float, float]:
+        low, high = min(values), max(values)
+        pad = max(margin * (high - low), least)
+        return max(0.0, low - pad), high + pad
+
+    return span(xs, 0.01), span(ys, 0.25)
 
 
 def _half(stat: Stat) -> float:
