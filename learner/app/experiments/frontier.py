@@ -267,7 +267,7 @@ def frontier_figure(grid: Grid, results: Mapping[str, Mapping[str, Any]], path: 
 def axis_limits(points: Sequence[Point], margin: float = 0.12) -> tuple[tuple[float, float], ...] | None:
     """((x0, x1), (y0, y1)) spanning every run and mean with ``margin`` of the span on each side, never
     below 0 (neither axis can be negative); None without a run. Intervals are left out: with two seeds a
-    95 % t interval is 12.7 standard errors wide and would shrink the runs to a dot."""
+    95 % t interval reaches 12.7 standard errors either side and would shrink the runs to a dot."""
     xs = [r[0] for p in points for r in p.runs] + [p.pose[0] for p in points if p.measured]
     ys = [r[1] for p in points for r in p.runs] + [p.targets[0] for p in points if p.measured]
     if not xs:
